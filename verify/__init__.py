@@ -1,0 +1,1 @@
+"""Sim-to-sim verification of exported controllers in Drake (never imports Warp or Newton)."""

@@ -1,0 +1,103 @@
+"""The Drake twin of a robot: a MultibodyPlant from ``assets/sdf/<robot>.sdf`` on flat or rough ground.
+
+Point contact with the SAP discrete solver (TAMSI is removed in Drake 1.58). Joints are addressed by name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from decap_diff.robots import asset_path
+from decap_diff.robots.spec import RobotSpec
+
+
+@dataclass
+class DrakeTwin:
+    """A built plant and the handles a rollout needs.
+
+    Attributes:
+        diagram: The diagram holding the plant and scene graph.
+        plant: The finalized MultibodyPlant.
+        robot: The robot's model instance.
+        joint_names: Actuated joint names in the spec's action order.
+        q_index: Position index of each actuated joint in the plant's state, shape (dof_count,).
+        v_index: Velocity index of each actuated joint, shape (dof_count,).
+        actuator_index: Actuator index of each actuated joint, shape (dof_count,).
+    """
+
+    diagram: object
+    plant: object
+    robot: object
+    joint_names: list[str]
+    q_index: np.ndarray
+    v_index: np.ndarray
+    actuator_index: np.ndarray
+
+
+def build_twin(spec: RobotSpec, dt: float = 0.002, terrain=None, ground: bool = True) -> DrakeTwin:
+    """A Drake plant of ``spec`` (its committed SDF) on a ground half-space or on ``terrain`` boxes.
+
+    Args:
+        spec: The robot; its SDF must name the same actuated joints.
+        dt: Discrete time step [s].
+        terrain: A ``decap_diff.terrain.Terrain`` (rough ground as boxes); ``None`` gives a flat half-space.
+        ground: Add ground at all (off for kinematic comparisons).
+    """
+    from pydrake.geometry import AddContactMaterial, HalfSpace, ProximityProperties
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
+    from pydrake.systems.framework import DiagramBuilder
+
+    builder = DiagramBuilder()
+    config = MultibodyPlantConfig(time_step=dt, discrete_contact_approximation="sap", contact_model="point")
+    plant, _ = AddMultibodyPlant(config, builder)
+    robot = Parser(plant).AddModels(str(asset_path(spec.name, "sdf")))[0]
+    if ground:
+        friction = CoulombFriction(spec.friction, spec.friction)
+        if terrain is None or terrain.is_flat:
+            props = ProximityProperties()
+            AddContactMaterial(friction=friction, properties=props)
+            plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform(), HalfSpace(), "ground", props)
+        else:
+            from verify.terrain_drake import add_terrain
+
+            add_terrain(plant, terrain, friction=spec.friction)
+    plant.Finalize()
+    diagram = builder.Build()
+
+    q_index, v_index, actuator_index = [], [], []
+    for name in spec.joint_names:
+        if not plant.HasJointNamed(name, robot):
+            raise ValueError(f"{asset_path(spec.name, 'sdf')}: no joint named '{name}' (spec {spec.name})")
+        joint = plant.GetJointByName(name, robot)
+        q_index.append(joint.position_start())
+        v_index.append(joint.velocity_start())
+        actuator_index.append(_actuator_of(plant, joint))
+    return DrakeTwin(diagram, plant, robot, list(spec.joint_names), np.array(q_index), np.array(v_index),
+                     np.array(actuator_index))
+
+
+def _actuator_of(plant, joint) -> int:
+    for index in plant.GetJointActuatorIndices():
+        if plant.get_joint_actuator(index).joint().index() == joint.index():
+            return int(index)
+    raise ValueError(f"joint '{joint.name()}' has no actuator in the SDF")
+
+
+def set_standing_state(twin: DrakeTwin, spec: RobotSpec, context, height: float | None = None,
+                       joint_pos: np.ndarray | None = None, xy: tuple[float, float] = (0.0, 0.0)) -> None:
+    """Put the robot upright at ``height`` (default: spawn height) above ``xy`` in ``joint_pos`` (default pose)."""
+    from pydrake.math import RigidTransform
+
+    plant = twin.plant
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    base = plant.GetBodyByName(spec.base, twin.robot)
+    z = spec.spawn_height if height is None else height
+    plant.SetFreeBodyPose(plant_context, base, RigidTransform([xy[0], xy[1], z]))
+    q = plant.GetPositions(plant_context)
+    q[twin.q_index] = spec.per_joint(spec.default_joint_pos) if joint_pos is None else joint_pos
+    plant.SetPositions(plant_context, q)
+    plant.SetVelocities(plant_context, np.zeros(plant.num_velocities()))
