@@ -1,0 +1,2 @@
+# Imitation rewards alone (no prior): the paper's baseline.
+name: none

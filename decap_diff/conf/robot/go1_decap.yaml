@@ -1,0 +1,11 @@
+# @package _global_
+# Unitree Go1 as DecAP trained it (older figures, 33.5 N·m) (decap_diff/robots/go1.py). Gains, feet and pose live in the spec.
+env:
+  robot: go1_decap
+  position_action_scale: 0.25  # DecAP quadruped
+  torque_action_scale: 8.0     # DecAP
+  commands:
+    lin_vel_x: [-0.5, 0.5]     # DecAP Go1 command ranges
+    lin_vel_y: [-0.5, 0.5]
+    ang_vel_z: [-0.5, 0.5]
+    resample_s: 10.0

@@ -1,0 +1,3 @@
+# @package env.terrain
+kind: flat
+roughness: 0

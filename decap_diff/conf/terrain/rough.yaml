@@ -1,0 +1,3 @@
+# @package env.terrain
+kind: heightfield
+roughness: 1

@@ -1,0 +1,205 @@
+"""PPO stage runner: rsl-rl-lib's PPO on a :class:`~decap_diff.sim.env.LeggedEnv`, with the loop written out.
+
+rsl-rl-lib's ``OnPolicyRunner`` hides the loop this library needs to open: the prior weight is read at every env
+step, schedules take feedback between iterations, progress has an ETA, checkpoints are atomic and resumable, and
+no host sync happens inside a rollout (its NaN check reads every step back; the env resets non-finite worlds
+itself and counts them).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from decap_diff.conf.schema import PPOCfg
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_FORMAT = "decap_diff.ppo_checkpoint"
+
+
+def rsl_config(cfg: PPOCfg) -> dict:
+    """The rsl-rl-lib runner config of the paper's actor-critic: [512, 256, 128] ELU, Gaussian actions."""
+    return {
+        "num_steps_per_env": cfg.num_steps_per_env,
+        "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+        "algorithm": {
+            "class_name": "PPO",
+            "num_learning_epochs": cfg.num_learning_epochs,
+            "num_mini_batches": cfg.num_mini_batches,
+            "clip_param": cfg.clip_param,
+            "gamma": cfg.gamma,
+            "lam": cfg.lam,
+            "value_loss_coef": cfg.value_loss_coef,
+            "entropy_coef": cfg.entropy_coef,
+            "learning_rate": cfg.learning_rate,
+            "max_grad_norm": cfg.max_grad_norm,
+            "schedule": cfg.schedule,
+            "desired_kl": cfg.desired_kl,
+        },
+        "actor": {
+            "class_name": "MLPModel",
+            "hidden_dims": list(cfg.actor_hidden_dims),
+            "activation": cfg.activation,
+            "obs_normalization": False,
+            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": cfg.init_noise_std},
+        },
+        "critic": {
+            "class_name": "MLPModel",
+            "hidden_dims": list(cfg.critic_hidden_dims),
+            "activation": cfg.activation,
+            "obs_normalization": False,
+        },
+        "multi_gpu": None,
+    }
+
+
+def build_ppo(env, cfg: PPOCfg, seed: int):
+    """rsl-rl-lib's PPO for ``env`` (networks seeded by ``seed``)."""
+    from rsl_rl.algorithms import PPO
+
+    torch.manual_seed(seed)
+    if cfg.tf32 and torch.cuda.is_available():
+        torch.backends.cuda.matmul.allow_tf32 = True
+        torch.backends.cudnn.allow_tf32 = True
+    quiet = open(os.devnull, "w")  # rsl-rl prints the networks; keep the console for progress
+    stdout, sys.stdout = sys.stdout, quiet
+    try:
+        return PPO.construct_algorithm(env.get_observations(), env, rsl_config(cfg), str(env.torch_device))
+    finally:
+        sys.stdout = stdout
+        quiet.close()
+
+
+def save_checkpoint(path: Path, alg, iteration: int, env, extra: dict | None = None) -> None:
+    """Atomically write a resumable checkpoint (temp file + rename)."""
+    state = {
+        "format": CHECKPOINT_FORMAT,
+        "iteration": iteration,
+        "global_step": env.global_step,
+        "learning_rate": float(alg.learning_rate),
+        **alg.save(),
+        "schedule": env.schedule.state_dict() if env.schedule is not None else None,
+        **(extra or {}),
+    }
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path) -> dict:
+    """Read a checkpoint written by :func:`save_checkpoint`, with a clear error for anything else."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several unrelated types for corrupt files
+        raise ValueError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a decap_diff PPO checkpoint")
+    return state
+
+
+@dataclass
+class StageResult:
+    """What a finished PPO stage reports (for ``summary.json``)."""
+
+    iterations: int
+    wall_s: float
+    fps: float
+    mean_reward: float
+    mean_episode_length: float
+    last_stats: dict
+
+
+def _format_eta(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "?"
+    m, s = divmod(int(seconds), 60)
+    h, m = divmod(m, 60)
+    return f"{h}h{m:02d}m" if h else f"{m}m{s:02d}s"
+
+
+def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, start_iteration: int = 0,
+                save_interval: int = 50, log_interval: int = 10,
+                between_iterations: Callable[[int, dict], dict] | None = None) -> StageResult:
+    """Run PPO for ``iterations`` iterations, logging to ``writer`` and checkpointing into ``out_dir``.
+
+    Args:
+        env: The environment (its ``schedule``, if any, is read at every step through ``env.global_step``).
+        alg: rsl-rl-lib PPO built for ``env``.
+        name: Stage name for logs (``position``, ``torque``).
+        iterations: Total iterations of the stage (including those before ``start_iteration``).
+        out_dir: Stage directory: ``checkpoint.pt`` (latest) is written there.
+        writer: A TensorBoard ``SummaryWriter`` (or None).
+        start_iteration: First iteration to run (resume).
+        save_interval: Iterations between checkpoints.
+        log_interval: Iterations between progress lines.
+        between_iterations: Called after each update with (iteration, stats); returns extra scalars to log
+            (schedule feedback hooks live there).
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    steps = alg.storage.num_transitions_per_env
+    obs = env.get_observations()
+    alg.train_mode()
+    stage_start = time.time()
+    rewards_window, lengths_window = [], []
+    stats: dict = {}
+    fps_sum, fps_count = 0.0, 0
+    for it in range(start_iteration, iterations):
+        t0 = time.time()
+        with torch.inference_mode():
+            for _ in range(steps):
+                actions = alg.act(obs)
+                obs, rewards, dones, extras = env.step(actions)
+                alg.process_env_step(obs, rewards, dones, extras)
+            alg.compute_returns(obs)
+        t1 = time.time()
+        losses = alg.update()
+        t2 = time.time()
+        stats = env.pop_episode_stats()
+        if between_iterations is not None:
+            stats.update(between_iterations(it, stats))
+        fps = steps * env.num_envs / max(t2 - t0, 1e-9)
+        fps_sum, fps_count = fps_sum + fps, fps_count + 1
+        episode_reward = sum(v for k, v in stats.items() if k.startswith("Episode_Reward/"))
+        if stats.get("Episode/finished", 0) > 0:
+            rewards_window.append(episode_reward)
+            lengths_window.append(stats["Episode/length"])
+        if writer is not None:
+            for key, value in stats.items():
+                writer.add_scalar(f"{name}/{key}", value, it)
+            for key, value in losses.items():
+                writer.add_scalar(f"{name}/Loss/{key}", value, it)
+            writer.add_scalar(f"{name}/Perf/fps", fps, it)
+            writer.add_scalar(f"{name}/Perf/collect_s", t1 - t0, it)
+            writer.add_scalar(f"{name}/Perf/learn_s", t2 - t1, it)
+            writer.add_scalar(f"{name}/Policy/learning_rate", alg.learning_rate, it)
+            writer.add_scalar(f"{name}/Policy/action_std", float(alg.actor.output_std.detach().mean()), it)
+            writer.add_scalar(f"{name}/Train/mean_episode_reward", episode_reward, it)
+        done = it + 1
+        if done % save_interval == 0 or done == iterations:
+            save_checkpoint(out_dir / "checkpoint.pt", alg, done, env)
+        if done % log_interval == 0 or done == iterations or it == start_iteration:
+            elapsed = time.time() - stage_start
+            eta = elapsed / (done - start_iteration) * (iterations - done)
+            extra = f" | w {stats['Prior/weight']:.3f}" if "Prior/weight" in stats else ""
+            if "Imitation/joint_rmse" in stats:
+                extra += f" | q rmse {stats['Imitation/joint_rmse']:.3f}"
+            print(f"[{name}] it {done}/{iterations} | {fps / 1e3:.1f}k steps/s | reward {episode_reward:.3f} "
+                  f"| ep len {stats.get('Episode/length', 0):.0f}{extra} | ETA {_format_eta(eta)}", flush=True)
+    window = slice(-10, None)
+    return StageResult(
+        iterations=iterations,
+        wall_s=time.time() - stage_start,
+        fps=fps_sum / max(fps_count, 1),
+        mean_reward=float(sum(rewards_window[window]) / max(len(rewards_window[window]), 1)),
+        mean_episode_length=float(sum(lengths_window[window]) / max(len(lengths_window[window]), 1)),
+        last_stats=stats,
+    )

@@ -1,0 +1,605 @@
+"""The batched legged-robot environment: Newton physics, the paper's observations and rewards, three action modes.
+
+The step runs in one fixed order, with no host round trip:
+
+    action -> decimation x (policy torque + weighted PD -> clamp -> joint_f -> solver step) -> contact flags
+    -> counters -> terminations -> rewards -> resets -> observations
+
+The substeps (torque kernel, solver, contact kernel) are captured once in a graph and replayed (a CUDA graph on
+the GPU; Warp's CPU graphs replay bit-identically and run about 20x faster than the eager loop here), or run as
+a plain loop with ``sim.graph=false``. Torch and Warp share one stream, and every torch tensor below is a
+zero-copy view built once.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from decap_diff.imitation import ImitationData
+from decap_diff.robots import get_spec
+from decap_diff.sim import terms
+from decap_diff.sim.model import FREE_COORDS, FREE_DOFS, SimCfg, build_model, initial_joint_q
+from decap_diff.terrain import TerrainCfg
+
+log = logging.getLogger(__name__)
+
+
+class ActionMode(enum.Enum):
+    """How a policy action a becomes joint torque (applied at every physics substep)."""
+
+    POSITION = "position"  # τ = Kp(q_default + s·a − q) − Kd·q̇
+    TORQUE = "torque"  # τ = s·a
+    DECAP_TORQUE = "decap_torque"  # τ = s·a + w(t)·(Kp(q̂ − q) − Kd·q̇), Sood et al. 2024
+
+    @classmethod
+    def parse(cls, name: str) -> ActionMode:
+        try:
+            return cls(name)
+        except ValueError:
+            raise ValueError(f"unknown action mode '{name}'; valid: {', '.join(m.value for m in cls)}") from None
+
+
+def _task_rewards() -> dict[str, float]:
+    # Paper Table I weights; the environment multiplies them by the control dt. Penalties carry negative weights.
+    return {
+        "track_lin_vel_xy_exp": 1.0,
+        "track_ang_vel_z_exp": 1.0,
+        "collisions_count": -1.0,
+        "action_rate_l2": -0.01,
+        "flat_orientation_l2": -5.0,
+        "ang_vel_xy_l2": -0.05,
+        "lin_vel_z_l2": -2.0,
+        "joint_torques_l2": -1e-5,
+        "joint_motion_l2": -2.5e-7,
+        "feet_slip_l2": -0.04,
+    }
+
+
+def _imitation_rewards() -> dict[str, float]:
+    # Paper Table II weights, base height with the original code's -30 on the squared error.
+    return {
+        "imitation_joint_pos_exp": 1.5,
+        "imitation_foot_pos_exp": 1.5,
+        "imitation_foot_height_exp": 1.5,
+        "imitation_base_height_l2": -30.0,
+    }
+
+
+@dataclass
+class CommandCfg:
+    """Velocity commands: uniform ranges, resampled every ``resample_s`` (ignored when following a reference)."""
+
+    lin_vel_x: tuple[float, float] = (-0.5, 0.5)
+    lin_vel_y: tuple[float, float] = (-0.5, 0.5)
+    ang_vel_z: tuple[float, float] = (-0.5, 0.5)
+    resample_s: float = 10.0
+
+
+@dataclass
+class EnvCfg:
+    """Environment settings.
+
+    Attributes:
+        robot: Robot variant (``decap_diff.robots``).
+        action_mode: ``position``, ``torque`` or ``decap_torque``.
+        position_action_scale: s for position actions [rad] (0.25 quadruped, 0.5 hexapod).
+        torque_action_scale: s for torque actions [N·m] (8.0 in the paper).
+        episode_length_s: Episode length [s] (1000 policy steps at 50 Hz).
+        obs_clip: Observation clip.
+        action_clip: Action clip (on the raw policy output).
+        rewards: Task reward weights by term name (x control dt).
+        imitation_rewards: Imitation reward weights (used when a reference is given).
+        imitation_scale: Multiplier on every imitation weight (the paper's reward-scale study).
+        policy_obs: Policy observation terms in order (the paper's layout by default).
+        critic_obs: Critic observation terms (may add privileged terms).
+        reset_joint_scale: Joint angles at reset are the default pose times U(lo, hi) (legged_gym).
+        reset_base_vel: Base linear and angular velocities at reset are U(−v, v) per axis [m/s, rad/s].
+        max_tilt: Terminate when roll or pitch exceeds this [rad] (contact terminations come from the spec).
+        contact_max_dist: Contacts closer than this count as touching [m].
+        commands: Command sampling.
+        terrain: Ground (flat by default).
+    """
+
+    robot: str = "go1"
+    action_mode: str = "position"
+    position_action_scale: float = 0.25
+    torque_action_scale: float = 8.0
+    episode_length_s: float = 20.0
+    obs_clip: float = 100.0
+    action_clip: float = 100.0
+    rewards: dict[str, float] = field(default_factory=_task_rewards)
+    imitation_rewards: dict[str, float] = field(default_factory=_imitation_rewards)
+    imitation_scale: float = 1.0
+    policy_obs: list[str] = field(default_factory=lambda: list(terms.POLICY_OBS))
+    critic_obs: list[str] = field(default_factory=lambda: list(terms.CRITIC_OBS))
+    reset_joint_scale: tuple[float, float] = (0.5, 1.5)
+    reset_base_vel: float = 0.5
+    max_tilt: float = 1.0
+    contact_max_dist: float = 0.0
+    commands: CommandCfg = field(default_factory=CommandCfg)
+    terrain: TerrainCfg = field(default_factory=TerrainCfg)
+
+
+class LeggedEnv:
+    """``world_count`` robots of one variant, stepped in lockstep; implements rsl-rl-lib's ``VecEnv`` contract.
+
+    Args:
+        cfg: Environment settings.
+        sim: Physics settings.
+        reference: Imitation data; required for ``decap_torque`` and for imitation rewards. Each world follows one
+            trajectory (re-drawn at reset): its commands and, for the prior and rewards, q̂ at its episode step.
+        schedule: Prior weight schedule (``decap_diff.priors.Schedule``) for ``decap_torque``; its step is the
+            global policy-step counter :attr:`global_step`.
+        seed: Seed of every random draw of the environment.
+    """
+
+    def __init__(self, cfg: EnvCfg, sim: SimCfg, reference: ImitationData | None = None, schedule=None,
+                 seed: int = 0) -> None:
+        import warp as wp
+
+        from decap_diff.terrain import generate
+
+        self.cfg = cfg
+        self.sim_cfg = sim
+        self.spec = get_spec(cfg.robot)
+        self.mode = ActionMode.parse(cfg.action_mode)
+        terms.check_obs_names(cfg.policy_obs)
+        terms.check_obs_names(cfg.critic_obs)
+        terms.check_reward_names(cfg.rewards)
+        terms.check_reward_names(cfg.imitation_rewards)
+        if self.mode is ActionMode.DECAP_TORQUE and (reference is None or schedule is None):
+            raise ValueError("action_mode 'decap_torque' needs imitation data and a prior schedule")
+        if sim.decimation % 2:
+            raise ValueError(f"sim.decimation must be even (state ping-pong), got {sim.decimation}")
+        self.reference = reference
+        self.schedule = schedule
+
+        self.terrain = generate(cfg.terrain)
+        self.model, self.layout = build_model(self.spec, sim, self.terrain)
+        self.device = str(self.model.device)
+        self.torch_device = torch.device("cuda", self.model.device.ordinal) if self.model.device.is_cuda else \
+            torch.device("cpu")
+        if self.model.device.is_cuda:
+            # One stream for Warp and torch: kernels, graph replays and torch ops stay ordered without syncs.
+            torch.cuda.set_stream(wp.stream_to_torch(self.model.device))
+        self.generator = torch.Generator(device=self.torch_device).manual_seed(seed)
+
+        self.num_envs = sim.world_count
+        self.num_actions = self.spec.dof_count
+        self.max_episode_length = int(round(cfg.episode_length_s / sim.control_dt))
+        self.global_step = 0
+        self._build_solver()
+        self._build_buffers()
+        self._build_reference()
+        self._graph = None
+        self._reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.torch_device))
+        self._update_frame()
+        self._compute_observations()
+        self.pop_episode_stats()  # the initial reset finished no episode
+
+    # --- construction -------------------------------------------------------------------------------------------
+
+    def _build_solver(self) -> None:
+        import newton
+
+        sim, world_count = self.sim_cfg, self.sim_cfg.world_count
+        self.solver = newton.solvers.SolverMuJoCo(
+            self.model,
+            nconmax=sim.contacts_per_world * world_count,
+            njmax=sim.constraints_per_world * world_count,
+            iterations=sim.iterations,
+            ls_iterations=sim.ls_iterations,
+        )
+        self.state_0, self.state_1 = self.model.state(), self.model.state()
+        self.control = self.model.control()
+        newton.eval_fk(self.model, self.model.joint_q, self.model.joint_qd, self.state_0)
+
+    def _build_buffers(self) -> None:
+        import warp as wp
+
+        W, J, dev = self.num_envs, self.num_actions, self.torch_device
+        spec, layout = self.spec, self.layout
+        wdev = self.model.device
+
+        def wp_array(values, shape=None):
+            arr = np.asarray(values, dtype=np.float32)
+            return wp.array(arr if shape is None else np.broadcast_to(arr, shape).copy(), dtype=float, device=wdev)
+
+        # Warp buffers the substep kernel reads; torch writes them through views before every graph replay.
+        self._wp_tau_ff = wp.zeros((W, J), dtype=float, device=wdev)
+        self._wp_q_target = wp.zeros((W, J), dtype=float, device=wdev)
+        self._wp_tau = wp.zeros((W, J), dtype=float, device=wdev)
+        self._wp_tau_pd = wp.zeros((W, J), dtype=float, device=wdev)
+        self._wp_pd_weight = wp_array(np.zeros(J))
+        self._wp_limit = wp_array([j.effort for j in spec.actuated_joints])
+        if self.mode is ActionMode.POSITION:
+            kp, kd = spec.per_joint(spec.kp), spec.per_joint(spec.kd)
+        else:
+            kp, kd = spec.per_joint(spec.prior_kp), spec.per_joint(spec.prior_kd)
+        self._wp_kp, self._wp_kd = wp_array(kp), wp_array(kd)
+        self._wp_contact = wp.zeros((W, layout.body_count), dtype=float, device=wdev)
+        self._wp_reset_mask = wp.zeros(W, dtype=bool, device=wdev)
+
+        view = wp.to_torch
+        self.tau_ff, self.q_target = view(self._wp_tau_ff), view(self._wp_q_target)
+        self.joint_torque, self.joint_torque_pd = view(self._wp_tau), view(self._wp_tau_pd)
+        self.pd_weight = view(self._wp_pd_weight)
+        self.body_contact = view(self._wp_contact)
+        self.reset_mask = view(self._wp_reset_mask)
+        self.joint_q = view(self.state_0.joint_q).view(W, layout.coord_count)
+        self.joint_qd = view(self.state_0.joint_qd).view(W, layout.dof_count)
+        self.body_q = view(self.state_0.body_q).view(W, layout.body_count, 7)
+        self.body_qd = view(self.state_0.body_qd).view(W, layout.body_count, 6)
+
+        def t(values):
+            return torch.as_tensor(np.asarray(values), dtype=torch.float32, device=dev)
+
+        self.default_joint_pos = t(spec.per_joint(spec.default_joint_pos))
+        self.joint_lower = t([j.lower for j in spec.actuated_joints])
+        self.joint_upper = t([j.upper for j in spec.actuated_joints])
+        self.effort_limit = t([j.effort for j in spec.actuated_joints])
+        self.initial_q = t(initial_joint_q(spec))
+        self.foot_index = torch.as_tensor(layout.foot_bodies, device=dev)
+        self.termination_index = torch.as_tensor(layout.bodies(spec.termination_links), device=dev, dtype=torch.long)
+        self.penalised_index = torch.as_tensor(layout.bodies(spec.penalised_links), device=dev, dtype=torch.long)
+
+        self.actions = torch.zeros(W, J, device=dev)
+        self.last_actions = torch.zeros(W, J, device=dev)
+        self.last_joint_vel = torch.zeros(W, J, device=dev)
+        self.commands = torch.zeros(W, 3, device=dev)
+        self.episode_length_buf = torch.zeros(W, dtype=torch.long, device=dev)
+        self.reset_buf = torch.zeros(W, dtype=torch.bool, device=dev)
+        self.time_out_buf = torch.zeros(W, dtype=torch.bool, device=dev)
+        self.rew_buf = torch.zeros(W, device=dev)
+        self.nonfinite_count = torch.zeros((), dtype=torch.long, device=dev)
+
+        self.reward_weights = {n: w * self.sim_cfg.control_dt for n, w in self.cfg.rewards.items() if w != 0.0}
+        if self.reference is not None:
+            scale = self.cfg.imitation_scale * self.sim_cfg.control_dt
+            self.reward_weights.update({n: w * scale for n, w in self.cfg.imitation_rewards.items() if w != 0.0})
+        elif any(n in terms.IMITATION_TERMS for n in self.reward_weights):
+            raise ValueError("imitation reward terms need imitation data (a reference)")
+        self.episode_sums = {n: torch.zeros(W, device=dev) for n in self.reward_weights}
+        # Sums of finished episodes since the last `pop_episode_stats` (one host read per PPO iteration).
+        self._finished = {n: torch.zeros((), device=dev) for n in self.reward_weights}
+        self._finished_count = torch.zeros((), device=dev)
+        self._finished_length = torch.zeros((), device=dev)
+        self._prior_abs = torch.zeros((), device=dev)
+        self._policy_abs = torch.zeros((), device=dev)
+        self._tracking_sq = torch.zeros((), device=dev)
+        self._tracking_steps = 0
+
+    def _build_reference(self) -> None:
+        """Move the imitation data to the device, once; worlds gather their step from it."""
+        self.trajectory = torch.zeros(self.num_envs, dtype=torch.long, device=self.torch_device)
+        if self.reference is None:
+            return
+        ref = self.reference.validate("reference", self.spec.name, self.spec.joint_names, list(self.spec.feet))
+
+        def t(a):
+            return torch.as_tensor(np.asarray(a, dtype=np.float32), device=self.torch_device)
+
+        self.ref_q, self.ref_base_height = t(ref.q_ref), t(ref.base_height)
+        self.ref_foot_pos_b, self.ref_foot_height = t(ref.ee_pos_body), t(ref.foot_height)
+        self.ref_commands = t(ref.commands)
+        self.ref_length = ref.length
+
+    # --- VecEnv contract ------------------------------------------------------------------------------------------
+
+    def get_observations(self):
+        from tensordict import TensorDict
+
+        return TensorDict({"policy": self.obs_policy, "critic": self.obs_critic}, batch_size=[self.num_envs])
+
+    def step(self, actions: torch.Tensor):
+        """Advance every world by one policy step.
+
+        Args:
+            actions: Raw policy outputs, shape (world_count, joint_count).
+
+        Returns:
+            (observations, rewards (W,), dones (W,), extras) as rsl-rl-lib expects; ``extras["time_outs"]`` marks
+            episodes cut by the time limit.
+        """
+        self.actions.copy_(torch.clamp(actions, -self.cfg.action_clip, self.cfg.action_clip))
+        self._apply_action()
+        self._simulate()
+        self.global_step += 1
+        self.episode_length_buf += 1
+        self._update_frame()
+        self._check_terminations()
+        self._compute_rewards()
+        self._accumulate_diagnostics()
+        self.last_actions.copy_(self.actions)
+        self.last_joint_vel.copy_(self.frame.joint_vel)
+        self._reset_worlds(self.reset_buf)
+        if self.cfg.commands.resample_s > 0 and self.reference is None:
+            period = max(1, int(round(self.cfg.commands.resample_s / self.sim_cfg.control_dt)))
+            self._resample_commands((self.episode_length_buf % period == 0) & (self.episode_length_buf > 0))
+        self._update_frame()
+        self._compute_observations()
+        extras = {"time_outs": self.time_out_buf.clone(), "log": {}}
+        return self.get_observations(), self.rew_buf.clone(), self.reset_buf.clone(), extras
+
+    # --- the step, in order -------------------------------------------------------------------------------------
+
+    def _apply_action(self) -> None:
+        """Write the policy torque, PD target and PD weight the substeps read."""
+        a = self.actions
+        if self.mode is ActionMode.POSITION:
+            self.tau_ff.zero_()
+            torch.add(self.default_joint_pos, a, alpha=self.cfg.position_action_scale, out=self.q_target)
+            self.pd_weight.fill_(1.0)
+            return
+        torch.mul(a, self.cfg.torque_action_scale, out=self.tau_ff)
+        if self.mode is ActionMode.DECAP_TORQUE:
+            self.q_target.copy_(self._reference_at(self.ref_q))
+            self.pd_weight.copy_(self._prior_weight_per_joint())
+        else:
+            self.pd_weight.zero_()
+
+    def _prior_weight_per_joint(self) -> torch.Tensor:
+        w = self.schedule.weight(self.global_step)
+        if isinstance(w, torch.Tensor) and w.numel() > 1:
+            groups = torch.as_tensor(self._joint_groups(w.numel()), device=self.torch_device)
+            return w.to(self.torch_device, torch.float32)[groups]
+        return torch.full((self.num_actions,), float(w), device=self.torch_device)
+
+    def _joint_groups(self, group_count: int) -> np.ndarray:
+        """Joint -> schedule group: joints grouped by their position within each leg (e.g. hip/thigh/calf)."""
+        per_leg = self.num_actions // len(self.spec.feet)
+        return (np.arange(self.num_actions) % per_leg) % group_count
+
+    def _substeps(self) -> None:
+        import warp as wp
+
+        from decap_diff.sim.kernels import ground_contact_kernel, joint_torque_kernel
+
+        W, J, layout = self.num_envs, self.num_actions, self.layout
+        for _ in range(self.sim_cfg.decimation):
+            wp.launch(
+                joint_torque_kernel,
+                dim=(W, J),
+                inputs=[self.state_0.joint_q, self.state_0.joint_qd, self._wp_tau_ff, self._wp_q_target, self._wp_kp,
+                        self._wp_kd, self._wp_pd_weight, self._wp_limit, layout.coord_count, FREE_COORDS,
+                        layout.dof_count, FREE_DOFS],
+                outputs=[self.control.joint_f, self._wp_tau, self._wp_tau_pd],
+                device=self.model.device,
+            )
+            self.solver.step(self.state_0, self.state_1, self.control, None, self.sim_cfg.dt)
+            self.state_0, self.state_1 = self.state_1, self.state_0
+        data = self.solver.mjw_data
+        self._wp_contact.zero_()
+        wp.launch(
+            ground_contact_kernel,
+            dim=data.naconmax,
+            inputs=[data.nacon, data.contact.geom, data.contact.dist, data.contact.worldid,
+                    self.solver.mjc_geom_to_newton_shape, self.model.shape_body, layout.body_count,
+                    self.cfg.contact_max_dist],
+            outputs=[self._wp_contact],
+            device=self.model.device,
+        )
+
+    def _simulate(self) -> None:
+        import warp as wp
+
+        if not self.sim_cfg.graph:
+            self._substeps()
+            return
+        if self._graph is None:
+            self._substeps()  # warm-up: compiles kernels and lets the solver allocate outside the capture
+            with wp.ScopedCapture(self.model.device) as capture:
+                self._substeps()
+            self._graph = capture.graph
+            # The warm-up and capture stepped the physics twice; the states are valid, so carry on from them.
+        wp.capture_launch(self._graph)
+
+    def _reference_at(self, table: torch.Tensor) -> torch.Tensor:
+        """Each world's entry of a (N, T, ...) reference table at its episode step (clamped to T − 1)."""
+        step = torch.clamp(self.episode_length_buf, max=self.ref_length - 1)
+        return table[self.trajectory, step]
+
+    def _ground_height(self, xy: torch.Tensor) -> torch.Tensor:
+        """Ground height under points (..., 2) [m]."""
+        if self._height_grid is None:
+            return torch.zeros(xy.shape[:-1], device=xy.device)
+        ij = torch.floor((xy - self._height_origin) / self._height_cell).long()
+        i = ij[..., 0].clamp(0, self._height_grid.shape[0] - 1)
+        j = ij[..., 1].clamp(0, self._height_grid.shape[1] - 1)
+        inside = (ij[..., 0] >= 0) & (ij[..., 0] < self._height_grid.shape[0]) & (ij[..., 1] >= 0) & (
+            ij[..., 1] < self._height_grid.shape[1])
+        return torch.where(inside, self._height_grid[i, j], torch.zeros_like(xy[..., 0]))
+
+    @property
+    def _height_grid(self):
+        if not hasattr(self, "_height_grid_cache"):
+            if self.terrain is None or self.terrain.is_flat:
+                self._height_grid_cache = None
+            else:
+                self._height_grid_cache = torch.as_tensor(self.terrain.heights, dtype=torch.float32,
+                                                          device=self.torch_device)
+                self._height_origin = torch.as_tensor(self.terrain.origin, dtype=torch.float32,
+                                                      device=self.torch_device)
+                self._height_cell = float(self.terrain.cell)
+        return self._height_grid_cache
+
+    def _update_frame(self) -> None:
+        """Derive every quantity the terms read from the state views (once per step)."""
+        q, qd = self.joint_q, self.joint_qd
+        quat = q[:, 3:7]
+        gravity = torch.tensor([0.0, 0.0, -1.0], device=self.torch_device).expand(self.num_envs, 3)
+        base_pos = q[:, :3]
+        joint_pos = q[:, FREE_COORDS:]
+        joint_vel = qd[:, FREE_DOFS:]
+        feet = self.body_q[:, self.foot_index]
+        foot_pos_w = feet[:, :, :3]
+        foot_rel = foot_pos_w - base_pos[:, None, :]
+        foot_pos_b = terms.quat_rotate_inverse(quat[:, None, :].expand(-1, foot_rel.shape[1], -1), foot_rel)
+        contact = self.body_contact
+        self.frame = terms.Frame(
+            base_pos_w=base_pos,
+            base_quat_w=quat,
+            base_lin_vel_b=terms.quat_rotate_inverse(quat, qd[:, :3]),
+            base_ang_vel_b=terms.quat_rotate_inverse(quat, qd[:, 3:6]),
+            projected_gravity_b=terms.quat_rotate_inverse(quat, gravity),
+            base_height=base_pos[:, 2] - self._ground_height(base_pos[:, :2]),
+            joint_pos=joint_pos,
+            joint_pos_rel=joint_pos - self.default_joint_pos,
+            joint_vel=joint_vel,
+            joint_acc=(joint_vel - self.last_joint_vel) / self.sim_cfg.control_dt,
+            joint_torque=self.joint_torque,
+            action=self.actions,
+            last_action=self.last_actions,
+            foot_pos_b=foot_pos_b,
+            foot_height=foot_pos_w[:, :, 2] - self._ground_height(foot_pos_w[:, :, :2]),
+            foot_vel_w=self.body_qd[:, self.foot_index, :3],
+            foot_contact=contact[:, self.foot_index],
+            penalised_contact=contact[:, self.penalised_index],
+            commands=self.commands,
+        )
+        if self.reference is not None:
+            self.frame.ref_joint_pos = self._reference_at(self.ref_q)
+            self.frame.ref_base_height = self._reference_at(self.ref_base_height)
+            self.frame.ref_foot_pos_b = self._reference_at(self.ref_foot_pos_b)
+            self.frame.ref_foot_height = self._reference_at(self.ref_foot_height)
+
+    def _check_terminations(self) -> None:
+        f = self.frame
+        contact = torch.any(self.body_contact[:, self.termination_index] > 0, dim=1)
+        roll, pitch = terms.roll_pitch(f.base_quat_w)
+        tilted = (torch.abs(roll) > self.cfg.max_tilt) | (torch.abs(pitch) > self.cfg.max_tilt)
+        nonfinite = ~(torch.isfinite(self.joint_q).all(dim=1) & torch.isfinite(self.joint_qd).all(dim=1))
+        self.nonfinite_count += nonfinite.sum()
+        self.time_out_buf = self.episode_length_buf >= self.max_episode_length
+        self.reset_buf = contact | tilted | nonfinite | self.time_out_buf
+
+    def _compute_rewards(self) -> None:
+        self.rew_buf.zero_()
+        for name, weight in self.reward_weights.items():
+            value = torch.nan_to_num(terms.REWARD_TERMS[name](self.frame), nan=0.0, posinf=0.0, neginf=0.0) * weight
+            self.rew_buf += value
+            self.episode_sums[name] += value
+
+    def _accumulate_diagnostics(self) -> None:
+        """Prior share of torque and joint tracking error, summed on the device for per-iteration logging."""
+        self._prior_abs += self.joint_torque_pd.abs().mean()
+        self._policy_abs += self.tau_ff.abs().mean()
+        if self.reference is not None:
+            self._tracking_sq += torch.mean((self.frame.joint_pos - self.frame.ref_joint_pos) ** 2)
+            self._tracking_steps += 1
+
+    def _reset_worlds(self, mask: torch.Tensor) -> None:
+        """Reset the worlds where ``mask`` is set, on the device; other worlds are left bit-identical."""
+        W, J, dev, g = self.num_envs, self.num_actions, self.torch_device, self.generator
+        lo, hi = self.cfg.reset_joint_scale
+        scale = lo + (hi - lo) * torch.rand(W, J, device=dev, generator=g)
+        new_q = self.initial_q.expand(W, -1).clone()
+        new_q[:, FREE_COORDS:] = torch.clamp(self.default_joint_pos * scale, self.joint_lower, self.joint_upper)
+        v = self.cfg.reset_base_vel
+        new_qd = torch.zeros(W, self.layout.dof_count, device=dev)
+        new_qd[:, :FREE_DOFS] = v * (2 * torch.rand(W, FREE_DOFS, device=dev, generator=g) - 1)
+        m = mask[:, None]
+        self.joint_q.copy_(torch.where(m, new_q, torch.nan_to_num(self.joint_q)))
+        self.joint_qd.copy_(torch.where(m, new_qd, torch.nan_to_num(self.joint_qd)))
+        self.reset_mask.copy_(mask)
+        self._refresh_bodies()
+
+        done = mask.float()
+        for name, sums in self.episode_sums.items():
+            self._finished[name] += torch.sum(sums * done)
+            sums.mul_(1.0 - done)
+        self._finished_count += done.sum()
+        self._finished_length += torch.sum(self.episode_length_buf * done)
+        self.episode_length_buf.mul_(~mask)
+        self.actions.mul_(1.0 - m.float())
+        self.last_actions.mul_(1.0 - m.float())
+        self.last_joint_vel.mul_(1.0 - m.float())
+        if self.reference is not None:
+            draw = torch.randint(0, self.ref_q.shape[0], (W,), device=dev, generator=g)
+            self.trajectory.copy_(torch.where(mask, draw, self.trajectory))
+        self._resample_commands(mask)
+
+    def _refresh_bodies(self) -> None:
+        """Forward kinematics for the reset worlds so body poses match the new coordinates."""
+        import newton
+
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0,
+                       mask=self._wp_reset_mask)
+
+    def _resample_commands(self, mask: torch.Tensor) -> None:
+        if self.reference is not None:
+            self.commands.copy_(self._reference_at(self.ref_commands))
+            return
+        c, W, g = self.cfg.commands, self.num_envs, self.generator
+        lo = torch.tensor([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_z[0]], device=self.torch_device)
+        hi = torch.tensor([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_z[1]], device=self.torch_device)
+        draw = lo + (hi - lo) * torch.rand(W, 3, device=self.torch_device, generator=g)
+        self.commands.copy_(torch.where(mask[:, None], draw, self.commands))
+
+    def _compute_observations(self) -> None:
+        if self.reference is not None:
+            self.commands.copy_(self._reference_at(self.ref_commands))
+        self.obs_policy = self._observation(self.cfg.policy_obs)
+        self.obs_critic = self._observation(self.cfg.critic_obs)
+
+    def _observation(self, names: list[str]) -> torch.Tensor:
+        parts = []
+        for name in names:
+            term = terms.OBS_TERMS[name]
+            value = term.fn(self.frame)
+            scale = term.scale
+            parts.append(value * (torch.tensor(scale, device=self.torch_device) if isinstance(scale, tuple) else scale))
+        return torch.clamp(torch.cat(parts, dim=1), -self.cfg.obs_clip, self.cfg.obs_clip)
+
+    def set_commands(self, commands: torch.Tensor) -> None:
+        """Set every world's command (v_x, v_y [m/s], ω_z [rad/s]), shape (world_count, 3), and refresh the
+        observations; with ``commands.resample_s = 0`` they stay until a world resets."""
+        self.commands.copy_(commands)
+        self._update_frame()
+        self._compute_observations()
+
+    # --- layout and logging ---------------------------------------------------------------------------------------
+
+    def observation_layout(self, names: list[str] | None = None) -> list[dict]:
+        """The policy observation layout for a bundle: ordered terms with dim, scale and clip."""
+        out = []
+        for name in names or self.cfg.policy_obs:
+            term = terms.OBS_TERMS[name]
+            dim = term.dim(self.num_actions, len(self.spec.feet))
+            scale = list(term.scale) if isinstance(term.scale, tuple) else float(term.scale)
+            out.append({"name": name, "dim": dim, "scale": scale, "clip": None})
+        return out
+
+    def pop_episode_stats(self) -> dict[str, float]:
+        """Per-term mean episode sums of the episodes finished since the last call, plus diagnostics (one sync)."""
+        count = self._finished_count.clamp(min=1.0)
+        stats = {f"Episode_Reward/{n}": self._finished[n] / count for n in self._finished}
+        stats["Episode/length"] = self._finished_length / count
+        stats["Episode/finished"] = self._finished_count.clone()
+        total = self._prior_abs + self._policy_abs
+        stats["Prior/share_of_torque"] = self._prior_abs / torch.clamp(total, min=1e-9)
+        stats["Sim/nonfinite_resets"] = self.nonfinite_count.clone()
+        if self._tracking_steps:
+            stats["Imitation/joint_rmse"] = torch.sqrt(self._tracking_sq / self._tracking_steps)
+        values = torch.stack([torch.as_tensor(v, dtype=torch.float32, device=self.torch_device)
+                              for v in stats.values()]).cpu().tolist()
+        for v in self._finished.values():
+            v.zero_()
+        for v in (self._finished_count, self._finished_length, self._prior_abs, self._policy_abs, self._tracking_sq):
+            v.zero_()
+        self._tracking_steps = 0
+        return dict(zip(stats, values, strict=True))
+
+    @property
+    def prior_weight(self) -> float:
+        """Current mean prior weight (0 for modes without a prior)."""
+        if self.mode is not ActionMode.DECAP_TORQUE:
+            return 0.0
+        w = self.schedule.weight(self.global_step)
+        return float(w.mean()) if isinstance(w, torch.Tensor) else float(w)
+

@@ -1,0 +1,103 @@
+"""Warp kernels of the physics substep: the joint torque law and ground-contact flags.
+
+They run inside the captured CUDA graph (or the plain CPU loop), so they read only device arrays.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+
+@wp.kernel
+def joint_torque_kernel(
+    joint_q: wp.array[float],
+    joint_qd: wp.array[float],
+    tau_feedforward: wp.array2d[float],
+    q_target: wp.array2d[float],
+    kp: wp.array[float],
+    kd: wp.array[float],
+    pd_weight: wp.array[float],
+    effort_limit: wp.array[float],
+    coord_count: int,
+    coord_offset: int,
+    dof_count: int,
+    dof_offset: int,
+    joint_f: wp.array[float],
+    tau_applied: wp.array2d[float],
+    tau_pd: wp.array2d[float],
+):
+    """``tau = clamp(tau_ff + w * (kp * (q_target - q) - kd * qd), -limit, limit)`` for every world and joint.
+
+    One law covers every action mode: position (tau_ff = 0, w = 1), torque (w = 0) and DecAP (tau_ff = a·s,
+    w = prior weight, q_target = reference). Launched with dim (world_count, joint_count).
+
+    Args:
+        joint_q: Joint coordinates, flat (world_count * coord_count,).
+        joint_qd: Joint velocities [rad/s], flat (world_count * dof_count,).
+        tau_feedforward: Policy torque held over the substeps [N·m], (world_count, joint_count).
+        q_target: PD target angles [rad], (world_count, joint_count).
+        kp: PD stiffness per joint [N·m/rad], (joint_count,).
+        kd: PD damping per joint [N·m·s/rad], (joint_count,).
+        pd_weight: Weight of the PD term per joint, (joint_count,).
+        effort_limit: Torque limit per joint [N·m], (joint_count,).
+        coord_count: Joint coordinates per world.
+        coord_offset: Index of the first actuated coordinate within a world (after the free joint).
+        dof_count: DoFs per world.
+        dof_offset: Index of the first actuated DoF within a world.
+        joint_f: Output generalized forces, flat (world_count * dof_count,).
+        tau_applied: Output applied torque [N·m], (world_count, joint_count).
+        tau_pd: Output weighted PD part before clamping [N·m], (world_count, joint_count).
+    """
+    world, j = wp.tid()
+    q = joint_q[world * coord_count + coord_offset + j]
+    qd = joint_qd[world * dof_count + dof_offset + j]
+    pd = pd_weight[j] * (kp[j] * (q_target[world, j] - q) - kd[j] * qd)
+    limit = effort_limit[j]
+    tau = wp.clamp(tau_feedforward[world, j] + pd, -limit, limit)
+    joint_f[world * dof_count + dof_offset + j] = tau
+    tau_applied[world, j] = tau
+    tau_pd[world, j] = pd
+
+
+@wp.kernel
+def ground_contact_kernel(
+    contact_count: wp.array[int],
+    contact_geom: wp.array[wp.vec2i],
+    contact_dist: wp.array[float],
+    contact_world: wp.array[int],
+    geom_to_shape: wp.array2d[wp.int32],
+    shape_body: wp.array[wp.int32],
+    body_count: int,
+    max_dist: float,
+    in_contact: wp.array2d[float],
+):
+    """Mark every robot body touching something (robot-robot contacts are filtered, so: the ground).
+
+    Launched over the contact capacity; entries past the active count are skipped.
+
+    Args:
+        contact_count: Active contacts, (1,).
+        contact_geom: MuJoCo geom pair per contact.
+        contact_dist: Signed distance per contact [m]; negative is penetration.
+        contact_world: World per contact.
+        geom_to_shape: MuJoCo geom -> Newton shape, (world_count, geom_count).
+        shape_body: Newton shape -> global body index (-1 for static ground).
+        body_count: Bodies per world.
+        max_dist: Contacts with distance above this are ignored [m].
+        in_contact: Output flags, (world_count, body_count); must be zeroed before launch.
+    """
+    tid = wp.tid()
+    if tid >= contact_count[0]:
+        return
+    if contact_dist[tid] > max_dist:
+        return
+    world = contact_world[tid]
+    pair = contact_geom[tid]
+    for k in range(2):
+        geom = pair[k]
+        if geom >= 0:
+            shape = geom_to_shape[world, geom]
+            if shape >= 0:
+                body = shape_body[shape]
+                if body >= 0:
+                    in_contact[world, body - world * body_count] = 1.0

@@ -1,0 +1,211 @@
+"""Observation and reward terms: small pure functions of one step's :class:`Frame`, composed by name.
+
+Rewards follow the paper's Table I (task and shaping) and Table II (imitation); where the paper and the original
+code differ, the original code's constants are used (``shared/reference/decap_method.md``) and the docstring says
+so. Every reward returns shape ``(world_count,)``; the environment multiplies by weight x control dt.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+Tensor = torch.Tensor
+
+
+@dataclass
+class Frame:
+    """Everything the terms read at one policy step (torch tensors on the simulation device).
+
+    Shapes use W worlds, J actuated joints, F feet, B bodies per world. Vectors ``*_b`` are in the base frame,
+    ``*_w`` in the world frame.
+    """
+
+    base_pos_w: Tensor  # (W, 3) [m]
+    base_quat_w: Tensor  # (W, 4) xyzw
+    base_lin_vel_b: Tensor  # (W, 3) [m/s]
+    base_ang_vel_b: Tensor  # (W, 3) [rad/s]
+    projected_gravity_b: Tensor  # (W, 3) unit gravity direction in the base frame
+    base_height: Tensor  # (W,) above the ground under the base [m]
+    joint_pos: Tensor  # (W, J) [rad]
+    joint_pos_rel: Tensor  # (W, J) q - q_default [rad]
+    joint_vel: Tensor  # (W, J) [rad/s]
+    joint_acc: Tensor  # (W, J) [rad/s²], finite difference over one policy step
+    joint_torque: Tensor  # (W, J) applied at the last substep [N·m]
+    action: Tensor  # (W, J) raw policy output
+    last_action: Tensor  # (W, J) raw policy output of the previous step
+    foot_pos_b: Tensor  # (W, F, 3) relative to the base, base frame [m]
+    foot_height: Tensor  # (W, F) foot-centre height above the ground under it [m]
+    foot_vel_w: Tensor  # (W, F, 3) [m/s]
+    foot_contact: Tensor  # (W, F) 1 when touching the ground
+    penalised_contact: Tensor  # (W, P) 1 per penalised link touching the ground
+    commands: Tensor  # (W, 3) v_x, v_y [m/s], ω_z [rad/s]
+    ref_joint_pos: Tensor | None = None  # (W, J) reference q̂ [rad]
+    ref_base_height: Tensor | None = None  # (W,) ĥ [m]
+    ref_foot_pos_b: Tensor | None = None  # (W, F, 3) r̂ᵉ [m]
+    ref_foot_height: Tensor | None = None  # (W, F) r̂ᶻ [m]
+
+
+# --- observations ------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ObsTermSpec:
+    """An observation term: how to read it, its size, and its scale (a float or one per element)."""
+
+    fn: Callable[[Frame], Tensor]
+    dim: Callable[[int, int], int]  # (joint_count, foot_count) -> dim
+    scale: float | tuple[float, ...] = 1.0
+
+
+def _commands_scale() -> tuple[float, float, float]:
+    return (2.0, 2.0, 0.25)  # legged_gym obs_scales: lin_vel 2.0 on v_x, v_y; ang_vel 0.25 on ω_z
+
+
+OBS_TERMS: dict[str, ObsTermSpec] = {
+    "projected_gravity": ObsTermSpec(lambda f: f.projected_gravity_b, lambda j, n: 3),
+    "commands": ObsTermSpec(lambda f: f.commands, lambda j, n: 3, _commands_scale()),
+    "joint_pos_rel": ObsTermSpec(lambda f: f.joint_pos_rel, lambda j, n: j),
+    "joint_vel": ObsTermSpec(lambda f: f.joint_vel, lambda j, n: j, 0.05),
+    "last_action": ObsTermSpec(lambda f: f.action, lambda j, n: j),  # the action just applied = a_{t-1} for t+1
+    # privileged (critic) terms
+    "base_lin_vel": ObsTermSpec(lambda f: f.base_lin_vel_b, lambda j, n: 3, 2.0),
+    "base_ang_vel": ObsTermSpec(lambda f: f.base_ang_vel_b, lambda j, n: 3, 0.25),
+    "base_height": ObsTermSpec(lambda f: f.base_height[:, None], lambda j, n: 1),
+    "foot_contact": ObsTermSpec(lambda f: f.foot_contact, lambda j, n: n),
+}
+
+POLICY_OBS = ("projected_gravity", "commands", "joint_pos_rel", "joint_vel", "last_action")  # the paper's 42 (Go1)
+CRITIC_OBS = POLICY_OBS + ("base_lin_vel", "base_ang_vel", "base_height", "foot_contact")
+
+
+def check_obs_names(names) -> None:
+    """Raise ``ValueError`` naming unknown observation terms."""
+    unknown = [n for n in names if n not in OBS_TERMS]
+    if unknown:
+        raise ValueError(f"unknown observation term(s) {unknown}; valid: {', '.join(OBS_TERMS)}")
+
+
+# --- rewards -----------------------------------------------------------------------------------------------------
+
+TRACKING_SIGMA = 0.25  # paper Table I: φ(x) = exp(-‖x‖²/σ), σ = 0.25
+
+
+def track_lin_vel_xy_exp(f: Frame) -> Tensor:
+    """φ(v_cmd − v) on the base-frame xy velocity."""
+    return torch.exp(-torch.sum((f.commands[:, :2] - f.base_lin_vel_b[:, :2]) ** 2, dim=1) / TRACKING_SIGMA)
+
+
+def track_ang_vel_z_exp(f: Frame) -> Tensor:
+    """φ(ω_cmd − ω_z) on the base yaw rate."""
+    return torch.exp(-((f.commands[:, 2] - f.base_ang_vel_b[:, 2]) ** 2) / TRACKING_SIGMA)
+
+
+def lin_vel_z_l2(f: Frame) -> Tensor:
+    """v_z² of the base (penalty: negative weight)."""
+    return f.base_lin_vel_b[:, 2] ** 2
+
+
+def ang_vel_xy_l2(f: Frame) -> Tensor:
+    """‖ω_xy‖² of the base (penalty)."""
+    return torch.sum(f.base_ang_vel_b[:, :2] ** 2, dim=1)
+
+
+def flat_orientation_l2(f: Frame) -> Tensor:
+    """roll² + pitch², as the squared xy of projected gravity (penalty)."""
+    return torch.sum(f.projected_gravity_b[:, :2] ** 2, dim=1)
+
+
+def joint_torques_l2(f: Frame) -> Tensor:
+    """‖τ‖² (penalty)."""
+    return torch.sum(f.joint_torque**2, dim=1)
+
+
+def joint_motion_l2(f: Frame) -> Tensor:
+    """‖q̈‖² + ‖q̇‖² (penalty)."""
+    return torch.sum(f.joint_acc**2, dim=1) + torch.sum(f.joint_vel**2, dim=1)
+
+
+def action_rate_l2(f: Frame) -> Tensor:
+    """‖a_t − a_{t−1}‖² (penalty; legged_gym squares it)."""
+    return torch.sum((f.action - f.last_action) ** 2, dim=1)
+
+
+def collisions_count(f: Frame) -> Tensor:
+    """Number of penalised links touching the ground (penalty)."""
+    return torch.sum(f.penalised_contact, dim=1)
+
+
+def feet_slip_l2(f: Frame) -> Tensor:
+    """Σ over feet in contact of ‖v_foot,xy‖² (penalty; the original code's contact-filtered squared speed)."""
+    return torch.sum(f.foot_contact * torch.sum(f.foot_vel_w[:, :, :2] ** 2, dim=2), dim=1)
+
+
+def imitation_joint_pos_exp(f: Frame) -> Tensor:
+    """exp(−10·Σ(q − q̂)²): the original code's constant (paper: σ = 0.1)."""
+    return torch.exp(-10.0 * torch.sum((f.joint_pos - f.ref_joint_pos) ** 2, dim=1))
+
+
+def imitation_foot_pos_exp(f: Frame) -> Tensor:
+    """exp(−40·Σ‖rᵉ − r̂ᵉ‖²) on body-frame foot positions (original code's constant)."""
+    return torch.exp(-40.0 * torch.sum((f.foot_pos_b - f.ref_foot_pos_b) ** 2, dim=(1, 2)))
+
+
+def imitation_foot_height_exp(f: Frame) -> Tensor:
+    """exp(−40·Σ(rᶻ − r̂ᶻ)²) on world-frame foot heights (original code's constant)."""
+    return torch.exp(-40.0 * torch.sum((f.foot_height - f.ref_foot_height) ** 2, dim=1))
+
+
+def imitation_base_height_l2(f: Frame) -> Tensor:
+    """(h − ĥ)² (penalty; the original code squares it, the paper writes |ĥ − h|)."""
+    return (f.base_height - f.ref_base_height) ** 2
+
+
+REWARD_TERMS: dict[str, Callable[[Frame], Tensor]] = {
+    fn.__name__: fn
+    for fn in (
+        track_lin_vel_xy_exp,
+        track_ang_vel_z_exp,
+        lin_vel_z_l2,
+        ang_vel_xy_l2,
+        flat_orientation_l2,
+        joint_torques_l2,
+        joint_motion_l2,
+        action_rate_l2,
+        collisions_count,
+        feet_slip_l2,
+        imitation_joint_pos_exp,
+        imitation_foot_pos_exp,
+        imitation_foot_height_exp,
+        imitation_base_height_l2,
+    )
+}
+
+IMITATION_TERMS = tuple(n for n in REWARD_TERMS if n.startswith("imitation_"))
+
+
+def check_reward_names(names) -> None:
+    """Raise ``ValueError`` naming unknown reward terms."""
+    unknown = [n for n in names if n not in REWARD_TERMS]
+    if unknown:
+        raise ValueError(f"unknown reward term(s) {unknown}; valid: {', '.join(REWARD_TERMS)}")
+
+
+# --- quaternion helpers (xyzw, as Newton stores them) -------------------------------------------------------------
+
+
+def quat_rotate_inverse(q: Tensor, v: Tensor) -> Tensor:
+    """Rotate world vectors ``v`` (..., 3) into the frame of unit quaternions ``q`` (..., 4) xyzw."""
+    xyz, w = q[..., :3], q[..., 3:4]
+    t = 2.0 * torch.cross(xyz.expand_as(v), v, dim=-1)
+    return v - w * t + torch.cross(xyz.expand_as(v), t, dim=-1)
+
+
+def roll_pitch(q: Tensor) -> tuple[Tensor, Tensor]:
+    """Roll and pitch [rad] of unit quaternions (W, 4) xyzw (intrinsic z-y-x convention)."""
+    x, y, z, w = q.unbind(-1)
+    roll = torch.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = torch.asin(torch.clamp(2 * (w * y - z * x), -1.0, 1.0))
+    return roll, pitch

@@ -1,0 +1,430 @@
+"""``python -m decap_diff.train robot=go1``: position policy -> imitation data -> DecAP torque policy -> bundle.
+
+Stages (``stage=position|collect|torque|all``; each starts from the previous one's outputs in the run directory,
+or from paths given by ``position_policy=`` and ``imitation=``):
+
+1. ``position``: PPO on the position action mode with the paper's task rewards.
+2. ``collect``: deterministic rollouts of the position policy over a grid of commands -> ``imitation.npz``.
+3. ``torque``: PPO on ``decap_torque`` with imitation + task rewards and the prior schedule (``prior=none``: the
+   imitation-only baseline with identical rewards), then a prior-free evaluation.
+
+The run directory (``hydra.run.dir``) ends with ``policy.pt`` (+ ONNX), ``summary.json``, TensorBoard logs and
+per-stage checkpoints; ``resume=true hydra.run.dir=DIR`` continues a killed run. With CUDA the defaults are the
+paper's scale (4096 worlds, 1000 iterations per stage); without, a CPU-sized run that finishes in minutes.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import subprocess
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from decap_diff.conf.schema import STAGES, Config
+
+log = logging.getLogger("decap_diff.train")
+
+REPO = Path(__file__).resolve().parents[1]
+CPU_WORLDS, CPU_ITERATIONS, CPU_COLLECT_STEPS = 64, 30, 150
+GPU_WORLDS, GPU_ITERATIONS = 4096, 1000
+
+
+@dataclass
+class Scale:
+    """The resolved size of a run (after machine defaults)."""
+
+    device: str
+    device_name: str
+    world_count: int
+    iterations: int
+    collect_steps: int
+    cpu_sized: bool
+
+
+def resolve_scale(cfg: Config) -> Scale:
+    """Fill machine defaults: the paper's scale with CUDA, a small one on a CPU."""
+    from decap_diff.sim.model import resolve_device
+
+    device = resolve_device(cfg.sim.device)
+    cuda = device.startswith("cuda")
+    worlds = cfg.sim.world_count if cfg.sim.world_count > 0 else (GPU_WORLDS if cuda else CPU_WORLDS)
+    iterations = cfg.train.iterations if cfg.train.iterations >= 0 else (GPU_ITERATIONS if cuda else CPU_ITERATIONS)
+    episode_steps = int(round(cfg.env.episode_length_s / cfg.sim.control_dt))
+    steps = cfg.train.collect.steps if cfg.train.collect.steps > 0 else (episode_steps if cuda else CPU_COLLECT_STEPS)
+    name = torch.cuda.get_device_name(torch.device(device)) if cuda else "cpu"
+    return Scale(device, name, worlds, iterations, min(steps, episode_steps), not cuda)
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, timeout=5)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _sim_cfg(cfg: Config, scale: Scale, world_count: int | None = None):
+    from dataclasses import replace
+
+    return replace(cfg.sim, device=scale.device, world_count=world_count or scale.world_count)
+
+
+def _env_cfg(cfg: Config, mode: str):
+    from dataclasses import replace
+
+    return replace(cfg.env, action_mode=mode)
+
+
+def _writer(run_dir: Path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    return SummaryWriter(log_dir=str(run_dir / "tb"))
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=str))
+    os.replace(tmp, path)
+
+
+# --- stages ---------------------------------------------------------------------------------------------------------
+
+
+def _ppo_stage(cfg: Config, scale: Scale, run_dir: Path, name: str, env, writer, make_hook=None) -> dict:
+    """Build PPO for ``env``, resume it if asked, train, and record the result; ``make_hook(alg)`` gives the
+    between-iteration hook."""
+    from decap_diff.policies.ppo import build_ppo, load_checkpoint, train_stage
+
+    stage_dir = run_dir / name
+    alg = build_ppo(env, cfg.train.ppo, cfg.train.seed)
+    hook = make_hook(alg) if make_hook is not None else None
+    start = 0
+    checkpoint = stage_dir / "checkpoint.pt"
+    if cfg.resume and checkpoint.exists():
+        state = load_checkpoint(checkpoint)
+        alg.load(state, None, strict=True)
+        alg.learning_rate = state["learning_rate"]
+        env.global_step = state["global_step"]
+        if env.schedule is not None and state.get("schedule") is not None:
+            env.schedule.load_state_dict(state["schedule"])
+        start = state["iteration"]
+        print(f"[{name}] resuming from iteration {start} ({checkpoint})", flush=True)
+    result = train_stage(env, alg, name, scale.iterations, stage_dir, writer, start_iteration=start,
+                         save_interval=cfg.train.save_interval, log_interval=cfg.train.log_interval,
+                         between_iterations=hook)
+    record = {k: v for k, v in asdict(result).items() if k != "last_stats"}
+    record["final_stats"] = result.last_stats
+    _write_json(stage_dir / "result.json", record)
+    return {"alg": alg, "record": record}
+
+
+def _load_position_actor(cfg: Config, scale: Scale, run_dir: Path, env):
+    """The trained position policy (rsl-rl MLPModel) from this run or ``position_policy=``."""
+    from decap_diff.policies.ppo import build_ppo, load_checkpoint
+
+    path = Path(cfg.position_policy) if cfg.position_policy else run_dir / "position" / "checkpoint.pt"
+    if not path.exists():
+        raise FileNotFoundError(f"no position policy at {path}: run stage=position first or pass position_policy=")
+    alg = build_ppo(env, cfg.train.ppo, cfg.train.seed)
+    alg.load(load_checkpoint(path), {"actor": True, "critic": False, "optimizer": False, "iteration": False,
+                                     "rnd": False}, strict=True)
+    alg.eval_mode()
+    return alg.actor
+
+
+def collect(cfg: Config, scale: Scale, run_dir: Path, actor=None):
+    """Roll the position policy out deterministically, one world per command, and save ``imitation.npz``."""
+    from dataclasses import replace
+
+    from decap_diff.imitation import ImitationData, save_imitation
+    from decap_diff.sim.env import LeggedEnv
+
+    grid = np.array(np.meshgrid(cfg.train.collect.lin_vel_x, cfg.train.collect.lin_vel_y,
+                                cfg.train.collect.ang_vel_z, indexing="ij")).reshape(3, -1).T
+    env_cfg = replace(_env_cfg(cfg, "position"), reset_joint_scale=(1.0, 1.0), reset_base_vel=0.0,
+                      commands=replace(cfg.env.commands, resample_s=0.0))
+    env = LeggedEnv(env_cfg, _sim_cfg(cfg, scale, len(grid)), seed=cfg.train.seed)
+    if actor is None:
+        actor = _load_position_actor(cfg, scale, run_dir, env)
+    env.set_commands(torch.as_tensor(grid, dtype=torch.float32, device=env.torch_device))
+    T = scale.collect_steps
+    records = {k: [] for k in ("q", "h", "ee", "fz")}
+    fell = torch.zeros(env.num_envs, dtype=torch.bool, device=env.torch_device)
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(T):
+            obs, _, dones, extras = env.step(actor(obs))
+            fell |= dones & ~extras["time_outs"]
+            f = env.frame
+            records["q"].append(f.joint_pos.clone())
+            records["h"].append(f.base_height.clone())
+            records["ee"].append(f.foot_pos_b.clone())
+            records["fz"].append(f.foot_height.clone())
+    keep = (~fell).cpu().numpy()
+    if not keep.any():
+        log.warning("the position policy fell in every collection rollout; keeping them all (train longer)")
+        print("[collect] WARNING: the position policy fell in every rollout; the data is kept but is poor", flush=True)
+        keep[:] = True
+    stack = {k: torch.stack(v, dim=1).cpu().numpy()[keep] for k, v in records.items()}
+    commands = grid[keep]
+    data = ImitationData(
+        q_ref=stack["q"], base_height=stack["h"], ee_pos_body=stack["ee"], foot_height=stack["fz"],
+        cmd_lin_vel=np.repeat(commands[:, None, :2], T, axis=1), cmd_ang_vel=np.repeat(commands[:, None, 2], T, axis=1),
+        meta={"robot": env.spec.name, "joint_names": env.spec.joint_names, "foot_names": list(env.spec.feet),
+              "dt": env.sim_cfg.control_dt, "source_policy": str(run_dir / "position" / "checkpoint.pt"),
+              "seed": cfg.train.seed, "commands": commands.tolist(), "fell": int(fell.sum())},
+    )
+    path = save_imitation(data, run_dir / "imitation.npz")
+    print(f"[collect] {data.trajectory_count} trajectories x {T} steps ({int(fell.sum())} of {len(grid)} fell) "
+          f"-> {path}", flush=True)
+    return data
+
+
+def _schedule_hook(env, alg, cfg: Config):
+    """Between-iteration feedback for the schedule: adaptive gets the tracking error, learnable its gradient."""
+    from decap_diff.priors import AdaptiveSchedule, LearnableSchedule
+
+    schedule = env.schedule
+    updater = None
+
+    def hook(it: int, stats: dict) -> dict:
+        nonlocal updater
+        extra = {"Prior/weight": env.prior_weight, "Prior/step": float(env.global_step)}
+        if isinstance(schedule, AdaptiveSchedule) and "Imitation/joint_rmse" in stats:
+            schedule.observe(env.global_step, stats["Imitation/joint_rmse"])
+        if isinstance(schedule, LearnableSchedule) and (it + 1) % cfg.train.learnable.interval == 0:
+            from decap_diff.learnable import ScheduleUpdater
+
+            if updater is None:
+                updater = ScheduleUpdater(env, cfg.train.learnable)
+            extra.update(updater.update(alg.actor, schedule))
+        extra.update({f"Prior/{k}": float(v) for k, v in schedule.log_scalars(env.global_step).items()})
+        return extra
+
+    return hook
+
+
+def evaluate_without_prior(cfg: Config, scale: Scale, actor, reference, steps: int) -> dict:
+    """Run the torque policy with the prior removed (as deployed): reward per step, fall rate, joint RMSE."""
+    from dataclasses import replace
+
+    from decap_diff.sim.env import LeggedEnv
+
+    worlds = min(scale.world_count, 256)
+    env = LeggedEnv(replace(_env_cfg(cfg, "torque"), reset_joint_scale=(1.0, 1.0), reset_base_vel=0.0),
+                    _sim_cfg(cfg, scale, worlds), reference=reference, seed=cfg.train.seed + 1)
+    obs = env.get_observations()
+    falls = torch.zeros((), device=env.torch_device)
+    reward = torch.zeros((), device=env.torch_device)
+    with torch.inference_mode():
+        for _ in range(steps):
+            obs, rew, dones, extras = env.step(actor(obs))
+            falls += (dones & ~extras["time_outs"]).sum()
+            reward += rew.mean()
+    stats = env.pop_episode_stats()
+    result = {
+        "worlds": worlds,
+        "steps": steps,
+        "falls_per_world": float(falls) / worlds,
+        "reward_per_step": float(reward) / steps,
+        "joint_rmse": stats.get("Imitation/joint_rmse", float("nan")),
+    }
+    print(f"[eval] prior removed: {result['falls_per_world']:.2f} falls/world over {steps} steps, "
+          f"reward/step {result['reward_per_step']:.4f}, joint RMSE {result['joint_rmse']:.3f} rad", flush=True)
+    return result
+
+
+def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
+    """Write ``policy.pt`` (both networks, deployment gains, prior) and one ONNX file per network."""
+    from omegaconf import OmegaConf
+
+    from decap_diff.policies.bundle import (
+        Gains,
+        NetworkSpec,
+        ObsTerm,
+        PolicyBundle,
+        PriorSpec,
+        export_onnx,
+        save_bundle,
+    )
+    from decap_diff.policies.rsl import extract_actor
+
+    spec = env.spec
+    networks = {}
+    if position_alg is not None:
+        arch, sd = extract_actor(position_alg.actor)
+        networks["position"] = NetworkSpec(arch, sd, "position", cfg.env.position_action_scale,
+                                           Gains(spec.per_joint(spec.kp).tolist(), spec.per_joint(spec.kd).tolist()))
+    arch, sd = extract_actor(torque_alg.actor)
+    networks["torque"] = NetworkSpec(arch, sd, "torque", cfg.env.torque_action_scale)
+    schedule = env.schedule
+    bundle = PolicyBundle(
+        robot=spec.name,
+        joint_names=spec.joint_names,
+        default_joint_pos=spec.per_joint(spec.default_joint_pos).tolist(),
+        control_dt=env.sim_cfg.control_dt,
+        sim_dt=env.sim_cfg.dt,
+        obs_layout=[ObsTerm(**term) for term in env.observation_layout()],
+        obs_clip=cfg.env.obs_clip,
+        action_clip=cfg.env.action_clip,
+        torque_limits=[j.effort for j in spec.actuated_joints],
+        networks=networks,
+        deployment_gains=Gains(spec.per_joint(spec.deploy_kp).tolist(), spec.per_joint(spec.deploy_kd).tolist()),
+        prior=PriorSpec(schedule.name, env.prior_weight, spec.per_joint(spec.prior_kp).tolist(),
+                        spec.per_joint(spec.prior_kd).tolist(), env.global_step, schedule.state_dict()),
+        config=OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True),
+        git_commit=git_commit(),
+    )
+    path = save_bundle(bundle, run_dir / "policy.pt")
+    for name in networks:
+        try:
+            export_onnx(bundle, name, run_dir / f"policy_{name}.onnx")
+        except Exception as exc:  # ONNX is a convenience export; the bundle is the artifact
+            log.warning("ONNX export of %s failed: %s", name, exc)
+    return path
+
+
+# --- the pipeline --------------------------------------------------------------------------------------------------
+
+
+def run(cfg: Config, run_dir: Path) -> dict:
+    """Run the configured stages in ``run_dir``; returns the summary (also written to ``summary.json``)."""
+    from decap_diff.imitation import load_imitation
+    from decap_diff.priors import make_schedule
+    from decap_diff.robots import get_spec
+    from decap_diff.sim.env import LeggedEnv
+
+    if cfg.stage not in STAGES:
+        raise ValueError(f"stage '{cfg.stage}' unknown; valid: {', '.join(STAGES)}")
+    spec = get_spec(cfg.env.robot)
+    scale = resolve_scale(cfg)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    summary_path = run_dir / "summary.json"
+    summary = json.loads(summary_path.read_text()) if (cfg.resume and summary_path.exists()) else {}
+    summary.update({"robot": spec.name, "device": scale.device_name, "world_count": scale.world_count,
+                    "iterations_per_stage": scale.iterations, "git_commit": git_commit(), "prior": cfg.prior.name,
+                    "stages": summary.get("stages", {})})
+    if scale.cpu_sized:
+        print(f"CPU-sized run: {scale.world_count} worlds x {scale.iterations} iterations per stage "
+              f"(no CUDA device found). The paper's scale needs a GPU: sim.world_count=4096 train.iterations=1000.",
+              flush=True)
+    from omegaconf import OmegaConf
+
+    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg), resolve=True))
+    torch.manual_seed(cfg.train.seed)
+    writer = _writer(run_dir)
+    stages = ("position", "collect", "torque") if cfg.stage == "all" else (cfg.stage,)
+    position_alg = None
+    try:
+        if "position" in stages:
+            done = run_dir / "position" / "result.json"
+            if cfg.resume and done.exists() and "position" in summary["stages"]:
+                print("[position] already finished; skipping", flush=True)
+            else:
+                t0 = time.time()
+                env = LeggedEnv(_env_cfg(cfg, "position"), _sim_cfg(cfg, scale), seed=cfg.train.seed)
+                out = _ppo_stage(cfg, scale, run_dir, "position", env, writer)
+                position_alg = out["alg"]
+                summary["stages"]["position"] = {**out["record"], "wall_s": time.time() - t0}
+                _write_json(summary_path, summary)
+                del env
+        if "collect" in stages:
+            if cfg.resume and (run_dir / "imitation.npz").exists() and "collect" in summary["stages"]:
+                print("[collect] imitation.npz exists; skipping", flush=True)
+            else:
+                t0 = time.time()
+                data = collect(cfg, scale, run_dir, position_alg.actor if position_alg is not None else None)
+                summary["stages"]["collect"] = {"wall_s": time.time() - t0, "trajectories": data.trajectory_count,
+                                                "steps": data.length, "fell": data.meta["fell"]}
+                _write_json(summary_path, summary)
+        if "torque" in stages:
+            t0 = time.time()
+            imitation_path = Path(cfg.imitation) if cfg.imitation else run_dir / "imitation.npz"
+            reference = load_imitation(imitation_path, spec.name, spec.joint_names, list(spec.feet))
+            schedule = make_schedule(cfg.prior)
+            env = LeggedEnv(_env_cfg(cfg, "decap_torque"), _sim_cfg(cfg, scale), reference=reference,
+                            schedule=schedule, seed=cfg.train.seed)
+            out = _ppo_stage(cfg, scale, run_dir, "torque", env, writer,
+                             make_hook=lambda alg: _schedule_hook(env, alg, cfg))
+            torque_alg = out["alg"]
+            record = {**out["record"], "wall_s": time.time() - t0, "final_prior_weight": env.prior_weight,
+                      "imitation_joint_rmse": out["record"]["final_stats"].get("Imitation/joint_rmse")}
+            if cfg.train.eval_steps > 0:
+                torque_alg.eval_mode()
+                record["eval_without_prior"] = evaluate_without_prior(cfg, scale, torque_alg.actor, reference,
+                                                                      min(cfg.train.eval_steps, reference.length))
+            if position_alg is None:
+                position_alg = _position_alg_for_export(cfg, scale, run_dir, env)
+            record["policy"] = str(export(cfg, run_dir, position_alg, torque_alg, env))
+            summary["stages"]["torque"] = record
+            summary["policy"] = record["policy"]
+            summary["imitation"] = str(imitation_path)
+    finally:
+        writer.close()
+    summary["wall_s_total"] = sum(s.get("wall_s", 0.0) for s in summary["stages"].values())
+    _write_json(summary_path, summary)
+    _print_summary(summary)
+    return summary
+
+
+def _position_alg_for_export(cfg: Config, scale: Scale, run_dir: Path, env):
+    """Rebuild the position stage's PPO from its checkpoint (for a torque-only run), or None if there is none."""
+    from dataclasses import replace
+
+    from decap_diff.policies.ppo import build_ppo, load_checkpoint
+    from decap_diff.sim.env import LeggedEnv
+
+    path = Path(cfg.position_policy) if cfg.position_policy else run_dir / "position" / "checkpoint.pt"
+    if not path.exists():
+        return None
+    pos_env = LeggedEnv(_env_cfg(cfg, "position"), replace(env.sim_cfg, world_count=2), seed=cfg.train.seed)
+    alg = build_ppo(pos_env, cfg.train.ppo, cfg.train.seed)
+    alg.load(load_checkpoint(path), {"actor": True, "critic": False, "optimizer": False, "iteration": False,
+                                     "rnd": False}, strict=True)
+    return alg
+
+
+def _print_summary(summary: dict) -> None:
+    lines = [f"summary ({summary['robot']}, {summary['device']}, {summary['world_count']} worlds):"]
+    for name, s in summary["stages"].items():
+        parts = [f"{s.get('wall_s', 0):.0f} s"]
+        if "fps" in s:
+            parts.append(f"{s['fps'] / 1e3:.1f}k steps/s")
+        if "mean_reward" in s:
+            parts.append(f"reward {s['mean_reward']:.3f}")
+        if s.get("imitation_joint_rmse") is not None:
+            parts.append(f"joint RMSE {s['imitation_joint_rmse']:.3f} rad")
+        if "final_prior_weight" in s:
+            parts.append(f"final w {s['final_prior_weight']:.3f}")
+        lines.append(f"  {name}: " + ", ".join(parts))
+    if "policy" in summary:
+        lines.append(f"  policy: {summary['policy']}")
+    print("\n".join(lines), flush=True)
+
+
+def main() -> None:
+    """Hydra entry point."""
+    import hydra
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import OmegaConf
+
+    from decap_diff.conf.schema import register
+
+    register()
+
+    @hydra.main(version_base="1.3", config_path="conf", config_name="config")
+    def _app(raw) -> None:
+        cfg: Config = OmegaConf.to_object(raw)
+        run(cfg, Path(HydraConfig.get().runtime.output_dir))
+
+    _app()
+
+
+if __name__ == "__main__":
+    main()
