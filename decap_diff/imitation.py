@@ -127,3 +127,30 @@ def load_imitation(path: str | Path, robot: str | None = None, joint_names: list
     except (OSError, ValueError, json.JSONDecodeError) as exc:
         raise ImitationDataError(f"{path}: not a readable imitation .npz ({exc})") from exc
     return ImitationData(**arrays, meta=meta).validate(str(path), robot, joint_names, foot_names)
+
+
+def standing_reference(spec, steps: int, dt: float, trajectories: int = 1) -> ImitationData:
+    """A reference that stands still in the default pose (for benchmarks and tests, not for training).
+
+    Args:
+        spec: The robot (``decap_diff.robots.RobotSpec``).
+        steps: Steps per trajectory (T).
+        dt: Policy period [s].
+        trajectories: Number of identical trajectories (N).
+    """
+    from decap_diff.robots.spec import link_poses, standing_height
+
+    poses = link_poses(spec, spec.default_joint_pos)
+    feet = np.array([poses[f][1] for f in spec.feet])  # base frame, base upright at the origin
+    height = standing_height(spec)
+    shape = (trajectories, steps)
+    return ImitationData(
+        q_ref=np.broadcast_to(spec.per_joint(spec.default_joint_pos), (*shape, spec.dof_count)).copy(),
+        base_height=np.full(shape, height),
+        ee_pos_body=np.broadcast_to(feet, (*shape, *feet.shape)).copy(),
+        foot_height=np.broadcast_to(feet[:, 2] + height, (*shape, len(spec.feet))).copy(),
+        cmd_lin_vel=np.zeros((*shape, 2)),
+        cmd_ang_vel=np.zeros(shape),
+        meta={"robot": spec.name, "joint_names": spec.joint_names, "foot_names": list(spec.feet), "dt": dt,
+              "source_policy": "standing_reference", "seed": 0},
+    )

@@ -76,7 +76,7 @@ class TrainCfg:
     """Training loop settings.
 
     Attributes:
-        iterations: PPO iterations per stage; -1 picks the machine's default (1000 on CUDA, 30 on a CPU).
+        iterations: PPO iterations per stage; -1 picks the machine's default (1000 on CUDA, 50 on a CPU).
         seed: Seed of networks, sampling and the environment.
         save_interval: Iterations between checkpoints.
         log_interval: Iterations between progress lines.

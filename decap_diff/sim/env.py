@@ -187,11 +187,11 @@ class LeggedEnv:
     def _build_solver(self) -> None:
         import newton
 
-        sim, world_count = self.sim_cfg, self.sim_cfg.world_count
+        sim = self.sim_cfg
         self.solver = newton.solvers.SolverMuJoCo(
             self.model,
-            nconmax=sim.contacts_per_world * world_count,
-            njmax=sim.constraints_per_world * world_count,
+            nconmax=sim.contacts_per_world,  # both capacities are per world
+            njmax=sim.constraints_per_world,
             iterations=sim.iterations,
             ls_iterations=sim.ls_iterations,
         )
@@ -396,7 +396,7 @@ class LeggedEnv:
             with wp.ScopedCapture(self.model.device) as capture:
                 self._substeps()
             self._graph = capture.graph
-            # The warm-up and capture stepped the physics twice; the states are valid, so carry on from them.
+            # Warm-up and capture each stepped the physics once more; the states stay valid, so carry on.
         wp.capture_launch(self._graph)
 
     def _reference_at(self, table: torch.Tensor) -> torch.Tensor:

@@ -32,8 +32,8 @@ class SimCfg:
         decimation: Physics steps per policy step.
         contact_gap: Contact detection gap added to every shape [m] (small: a standing Go1 with the default gap
             produced 48 contacts).
-        contacts_per_world: Contact capacity per world (MuJoCo ``nconmax`` is this times ``world_count``).
-        constraints_per_world: Constraint-row capacity per world (``njmax``).
+        contacts_per_world: Contact capacity per world (``SolverMuJoCo(nconmax=...)``, a per-world figure).
+        constraints_per_world: Constraint-row capacity per world (``njmax``, also per world).
         iterations: Solver iterations.
         ls_iterations: Line-search iterations.
         graph: Capture the physics substeps in a CUDA graph (ignored on CPU).

@@ -1,0 +1,138 @@
+"""``python -m decap_diff.bench physics|env|train``: measured throughput, JSON out.
+
+Every mode also measures raw physics on the same model and world count in the same run (the substeps alone,
+graph-captured, under fixed random torques) and reports ``ratio`` = measured / raw. Policy steps per second
+count one step of every world (``world_count`` policy steps per env step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+
+
+def _sync(device) -> None:
+    import warp as wp
+
+    wp.synchronize_device(device)
+
+
+def raw_physics(env, steps: int) -> float:
+    """Policy steps/s of the substeps alone (torque kernel + solver + contacts) on ``env``'s model."""
+    import torch
+
+    gen = torch.Generator(device=env.torch_device).manual_seed(1)
+    env.tau_ff.copy_(env.effort_limit * (2 * torch.rand(env.tau_ff.shape, device=env.torch_device,
+                                                        generator=gen) - 1) * 0.3)
+    env.pd_weight.zero_()
+    env._simulate()  # warm-up (captures the graph on first use)
+    _sync(env.model.device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env._simulate()
+    _sync(env.model.device)
+    return steps * env.num_envs / (time.perf_counter() - t0)
+
+
+def env_steps(env, steps: int) -> float:
+    """Policy steps/s of the full env step under random actions."""
+    import torch
+
+    gen = torch.Generator(device=env.torch_device).manual_seed(2)
+    actions = torch.randn(steps, env.num_envs, env.num_actions, device=env.torch_device, generator=gen)
+    env.step(actions[0])
+    _sync(env.model.device)
+    t0 = time.perf_counter()
+    for i in range(steps):
+        env.step(actions[i])
+    _sync(env.model.device)
+    return steps * env.num_envs / (time.perf_counter() - t0)
+
+
+def train_iterations(env, iterations: int) -> dict:
+    """Policy steps/s of full PPO iterations (rollout + update), and the split of one iteration's time."""
+    from decap_diff.conf.schema import PPOCfg
+    from decap_diff.policies.ppo import build_ppo, train_stage
+
+    alg = build_ppo(env, PPOCfg(), seed=0)
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        train_stage(env, alg, "bench", 1, Path(tmp), None, log_interval=10**9)  # warm-up
+        _sync(env.model.device)
+        t0 = time.perf_counter()
+        result = train_stage(env, alg, "bench", iterations, Path(tmp), None, log_interval=10**9,
+                             save_interval=10**9)
+        _sync(env.model.device)
+    elapsed = time.perf_counter() - t0
+    steps = alg.storage.num_transitions_per_env * env.num_envs * iterations
+    return {"policy_steps_per_s": steps / elapsed, "iteration_s": elapsed / iterations, "stage_fps_mean": result.fps}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m decap_diff.bench", description=__doc__.split("\n")[0])
+    parser.add_argument("mode", choices=("physics", "env", "train"))
+    parser.add_argument("--robot", default="go1")
+    parser.add_argument("--action-mode", default="decap_torque", choices=("position", "torque", "decap_torque"))
+    parser.add_argument("--device", default="", help="cuda, cuda:N or cpu (default: CUDA when present)")
+    parser.add_argument("--worlds", type=int, default=4096)
+    parser.add_argument("--steps", type=int, default=200, help="env steps to time (iterations for train)")
+    parser.add_argument("--json", default="", help="write the result here")
+    args = parser.parse_args(argv)
+
+    import torch
+
+    from decap_diff.priors import ExponentialSchedule
+    from decap_diff.sim.env import EnvCfg, LeggedEnv
+    from decap_diff.sim.model import SimCfg, resolve_device
+
+    device = resolve_device(args.device)
+    if device == "cpu":
+        torch.set_num_threads(1)  # see decap_diff.train: the thread pool contends with Warp on small machines
+    sim = SimCfg(device=device, world_count=args.worlds)
+    reference = schedule = None
+    if args.action_mode == "decap_torque":
+        from decap_diff.imitation import standing_reference
+        from decap_diff.robots import get_spec
+
+        reference = standing_reference(get_spec(args.robot), 1000, sim.control_dt)
+        schedule = ExponentialSchedule()
+    env = LeggedEnv(replace(EnvCfg(robot=args.robot), action_mode=args.action_mode), sim, reference=reference,
+                    schedule=schedule)
+    t_build = time.perf_counter()
+    raw = raw_physics(env, args.steps)
+    result = {
+        "mode": args.mode,
+        "robot": args.robot,
+        "action_mode": args.action_mode,
+        "device": torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else "cpu",
+        "worlds": args.worlds,
+        "decimation": sim.decimation,
+        "dt": sim.dt,
+        "steps": args.steps,
+        "raw_policy_steps_per_s": raw,
+    }
+    if args.mode == "physics":
+        result["policy_steps_per_s"] = raw
+    elif args.mode == "env":
+        env._reset_worlds(torch.ones(env.num_envs, dtype=torch.bool, device=env.torch_device))
+        result["policy_steps_per_s"] = env_steps(env, args.steps)
+    else:
+        env._reset_worlds(torch.ones(env.num_envs, dtype=torch.bool, device=env.torch_device))
+        result.update(train_iterations(env, max(1, args.steps)))
+    result["ratio"] = result["policy_steps_per_s"] / raw
+    result["bench_s"] = time.perf_counter() - t_build
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.json:
+        with open(args.json, "w") as f:
+            f.write(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
