@@ -5,6 +5,7 @@ Point contact with the SAP discrete solver (TAMSI is removed in Drake 1.58). Joi
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,7 +37,9 @@ class DrakeTwin:
     actuator_index: np.ndarray
 
 
-def build_twin(spec: RobotSpec, dt: float = 0.002, terrain=None, ground: bool = True) -> DrakeTwin:
+def build_twin(spec: RobotSpec, dt: float = 0.002, terrain=None, ground: bool = True,
+               pd_gains: Mapping[str, tuple[float, float]] | None = None,
+               effort_limits: Mapping[str, float] | None = None) -> DrakeTwin:
     """A Drake plant of ``spec`` (its committed SDF) on a ground half-space or on ``terrain`` boxes.
 
     Args:
@@ -44,11 +47,17 @@ def build_twin(spec: RobotSpec, dt: float = 0.002, terrain=None, ground: bool = 
         dt: Discrete time step [s].
         terrain: A ``decap_diff.terrain.Terrain`` (rough ground as boxes); ``None`` gives a flat half-space.
         ground: Add ground at all (off for kinematic comparisons).
+        pd_gains: Joint name -> ``(kp [N·m/rad], kd [N·m·s/rad])`` of Drake's built-in joint PD, replacing the
+            SDF's ``drake:controller_gains`` (the spec's kp/kd) before ``Finalize``; ``(0, 0)`` removes the PD
+            (pure feed-forward actuation). Joints not named keep the SDF's gains.
+        effort_limits: Joint name -> actuator effort limit [N·m], replacing the SDF's; Drake clamps the total
+            actuation (feed-forward plus PD) of every actuator to it at each step.
     """
     from pydrake.geometry import AddContactMaterial, HalfSpace, ProximityProperties
     from pydrake.math import RigidTransform
     from pydrake.multibody.parsing import Parser
     from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
+    from pydrake.multibody.tree import PdControllerGains
     from pydrake.systems.framework import DiagramBuilder
 
     builder = DiagramBuilder()
@@ -64,7 +73,15 @@ def build_twin(spec: RobotSpec, dt: float = 0.002, terrain=None, ground: bool = 
         else:
             from verify.terrain_drake import add_terrain
 
-            add_terrain(plant, terrain, friction=spec.friction)
+            add_terrain(plant, terrain, friction=friction)
+    # Gains and limits are model parameters that must be set before Finalize (zero gains change the plant's
+    # structure: the actuator then has no PD constraint), so a controller needing other gains needs its own plant.
+    for name, (kp, kd) in (pd_gains or {}).items():
+        gains = PdControllerGains()
+        gains.p, gains.d = float(kp), float(kd)
+        plant.get_mutable_joint_actuator(_actuator_index_of(plant, robot, name, spec)).set_controller_gains(gains)
+    for name, limit in (effort_limits or {}).items():
+        plant.get_mutable_joint_actuator(_actuator_index_of(plant, robot, name, spec)).set_effort_limit(float(limit))
     plant.Finalize()
     diagram = builder.Build()
 
@@ -78,6 +95,18 @@ def build_twin(spec: RobotSpec, dt: float = 0.002, terrain=None, ground: bool = 
         actuator_index.append(_actuator_of(plant, joint))
     return DrakeTwin(diagram, plant, robot, list(spec.joint_names), np.array(q_index), np.array(v_index),
                      np.array(actuator_index))
+
+
+def _actuator_index_of(plant, robot, name: str, spec: RobotSpec):
+    """The JointActuatorIndex driving joint ``name`` of model instance ``robot``."""
+    if not plant.HasJointNamed(name, robot):
+        raise ValueError(f"{asset_path(spec.name, 'sdf')}: no joint named '{name}' (spec {spec.name}); "
+                         f"actuated joints: {', '.join(spec.joint_names)}")
+    joint = plant.GetJointByName(name, robot)
+    for index in plant.GetJointActuatorIndices():
+        if plant.get_joint_actuator(index).joint().index() == joint.index():
+            return index
+    raise ValueError(f"joint '{name}' has no actuator in the SDF")
 
 
 def _actuator_of(plant, joint) -> int:
