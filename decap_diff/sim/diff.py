@@ -1,0 +1,818 @@
+"""Differentiable short-horizon rollouts of the DecAP torque law, and their gradient check.
+
+A :class:`DiffRollout` builds, once, a ``requires_grad`` Newton model of a few worlds of one robot on a ground plane,
+a :class:`newton.solvers.SolverFeatherstone`, and every buffer a taped rollout of ``steps`` physics steps needs (one
+state, control and contact set per step). Each :meth:`DiffRollout.loss_and_grad` call starts from the joint states
+the caller gives, applies at every physics step the DecAP law (Sood et al., "DecAP: Decaying Action Priors for
+Accelerated Imitation Learning of Torque-Based Legged Locomotion Policies", IROS 2024)
+
+    ``tau = clamp(tau_policy + tau_offset + w[g] * (Kp * (q_ref - q) - Kd * qd), -tau_max, tau_max)``
+
+with ``w[g]`` the prior weight of the joint's group ``g``, records the rollout on a ``wp.Tape`` and returns the
+tracking loss and its gradients w.r.t. the prior weights (what ``LearnableSchedule.update_from_gradient`` consumes
+as dL/dw) and optionally w.r.t. Kp, Kd and the torque offset.
+
+Why these choices (DESIGN.md §3, "Differentiable physics"):
+
+- Only gradient-capable solvers are accepted (:data:`GRADIENT_SOLVERS`): MuJoCo-Warp returns zero gradients through
+  a tape *silently*, so asking for it raises ``ValueError`` instead of producing a plausible-looking zero.
+- ``dt <= 0.0005`` s: taped Featherstone matched central differences at 0.0005 s and was 36x off at 0.002 s.
+- Horizons of 50-100 ms (default 0.1 s = 200 steps), where the tape was measured to match finite differences.
+- Collision detection runs every ``collide_every`` steps (default: every step) *outside* the tape, each pass into
+  its own contact buffer. The backward pass thus replays every step's contact forces with the contacts that step
+  saw, and does not differentiate the (piecewise-constant) contact set. Sphere feet on a plane store their contact
+  point as the sphere centre in the foot frame, so their differentiated contact force is exact.
+- Newton's Featherstone keeps its mass-matrix scratch buffers (M, J, P, H, L) on the solver, shared by all steps,
+  so a backward pass reads the last step's mass matrix and mixes the steps' adjoints. :class:`DiffRollout` swaps in
+  a private copy per step (``private_mass_matrix``); without it tape and finite differences differed by about 6 %.
+
+Contact model (Featherstone uses Newton's soft penalty contact, per shape pair the mean of both shapes' materials;
+all shapes get the same values here). Defaults, chosen for a 13 kg Go1 at dt 0.0005 s and measured against central
+differences over 0.1 s of standing under the prior (2 worlds, 3 start states each):
+
+- ``ke`` 2e4 N/m: about 1.6 mm static penetration per foot; 5e4 N/m agreed about as well (within 3 %).
+- ``kd`` 0 N·s/m: Newton damps contacts only while they compress (``min(v_n, 0)``), a kink that standing feet
+  cross many times per horizon; tape and finite differences then disagreed by up to 12 % at kd 10-20 and 16 %
+  at kd 50-200, against <= 1.5 % at kd 0. The stand itself barely changes (base height within 0.5 mm after 1 s):
+  the joints' PD and friction dissipate the energy.
+- ``kf`` 500 N·s/m: viscous friction slope below the Coulomb limit (a foot creeps at 1 cm/s under 5 N of shear);
+  kf 1000 made the explicit friction unstable at this dt (tape gradients 2-100x off).
+- ``mu``: the spec's friction (Go1: 1.0).
+
+Entry point: ``python -m decap_diff.sim.diff --check [--robot go1] [--worlds 2] [--steps 200] [--dt 0.0005]
+[--device cpu] [--json FILE]`` compares tape gradients with central finite differences of the same forward and
+exits non-zero when their relative error exceeds the threshold (5 %).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import warp as wp
+
+from decap_diff.robots.spec import RobotSpec
+from decap_diff.sim.model import FREE_COORDS, FREE_DOFS, SimCfg, build_model, initial_joint_q
+
+log = logging.getLogger(__name__)
+
+GRADIENT_SOLVERS: dict[str, str] = {
+    "featherstone": "newton.solvers.SolverFeatherstone: generalized coordinates, semi-implicit Euler, penalty "
+    "contact; gradient-checked against central differences at dt <= 0.0005 s",
+}
+"""Solvers a :class:`DiffRollout` may differentiate through: name -> what it is."""
+
+NON_GRADIENT_SOLVERS: dict[str, str] = {
+    "mujoco": "SolverMuJoCo (MuJoCo-Warp) returns zero gradients through wp.Tape without raising an error",
+}
+"""Solvers refused for gradients, with the reason."""
+
+PARAMETERS: tuple[str, ...] = ("weight", "kp", "kd", "tau_offset")
+"""Names :meth:`DiffRollout.loss_and_grad` can differentiate w.r.t. (its ``wrt`` argument)."""
+
+MAX_DT = 0.0005
+"""Largest physics step [s] whose tape gradients were found to match finite differences."""
+
+
+def check_solver(name: str) -> str:
+    """``name`` if it is a gradient-capable solver, else raise ``ValueError`` saying why not.
+
+    Raises:
+        ValueError: For a solver known not to differentiate (e.g. ``mujoco``) or an unknown name.
+    """
+    if name in GRADIENT_SOLVERS:
+        return name
+    valid = ", ".join(sorted(GRADIENT_SOLVERS))
+    if name in NON_GRADIENT_SOLVERS:
+        raise ValueError(
+            f"solver '{name}' cannot be used for differentiable rollouts: {NON_GRADIENT_SOLVERS[name]}; "
+            f"gradient-capable solvers: {valid}"
+        )
+    raise ValueError(f"unknown solver '{name}'; gradient-capable solvers: {valid}")
+
+
+def groups_by_name(joint_names: Sequence[str], patterns: Sequence[str]) -> np.ndarray:
+    """Joint group per joint: the index of the first of ``patterns`` contained in the joint's name.
+
+    Example: ``groups_by_name(spec.joint_names, ("hip", "thigh", "calf"))`` gives Go1 three groups.
+
+    Returns:
+        Group index per joint, shape (len(joint_names),), int32.
+
+    Raises:
+        ValueError: If a joint matches no pattern.
+    """
+    groups = []
+    for name in joint_names:
+        match = next((g for g, pattern in enumerate(patterns) if pattern in name), None)
+        if match is None:
+            raise ValueError(f"joint '{name}' matches none of the group patterns {list(patterns)}")
+        groups.append(match)
+    return np.asarray(groups, dtype=np.int32)
+
+
+@dataclass
+class DiffCfg:
+    """Settings of a differentiable rollout.
+
+    Attributes:
+        device: Warp device (``cpu``, ``cuda``, ``cuda:N``); empty selects CUDA when present.
+        world_count: Worlds rolled out in parallel (a few: 2-16).
+        dt: Physics step [s], at most :data:`MAX_DT`.
+        steps: Physics steps per rollout (default 200 = 0.1 s at dt 0.0005).
+        control_substeps: Physics steps per policy step, for ``q_ref`` / ``tau_policy`` given per policy step
+            (default 40 = the env's 0.02 s policy period at dt 0.0005).
+        solver: Name in :data:`GRADIENT_SOLVERS`.
+        contact_ke: Contact normal stiffness [N/m].
+        contact_kd: Contact normal damping (compression only) [N·s/m]; nonzero values make gradients rough.
+        contact_kf: Viscous friction slope below the Coulomb limit [N·s/m].
+        contact_mu: Coulomb friction coefficient; ``None`` takes the spec's.
+        contact_gap: Contact detection gap added to every shape [m].
+        contacts_per_world: Contact capacity per world.
+        collide_every: Physics steps per collision pass (1: every step). A contact found once is re-evaluated
+            against the current poses at every step it is kept, so sphere feet on a plane stay exact as long as no
+            *new* contact starts within the gap (``contact_gap``) in between; larger values save collision time.
+        height_weight: Weight of the base-height term in the loss [rad²/m²]; 0 disables it.
+        private_mass_matrix: Give every step its own copy of the solver's mass-matrix scratch buffers (correct
+            adjoints; costs memory of about ``steps * world_count`` mass matrices and Jacobians).
+    """
+
+    device: str = ""
+    world_count: int = 2
+    dt: float = 0.0005
+    steps: int = 200
+    control_substeps: int = 40
+    solver: str = "featherstone"
+    contact_ke: float = 2.0e4
+    contact_kd: float = 0.0
+    contact_kf: float = 500.0
+    contact_mu: float | None = None
+    contact_gap: float = 0.01
+    contacts_per_world: int = 64
+    collide_every: int = 1
+    height_weight: float = 0.0
+    private_mass_matrix: bool = True
+
+    @property
+    def horizon(self) -> float:
+        """Rollout duration [s]."""
+        return self.dt * self.steps
+
+    @property
+    def segment_count(self) -> int:
+        """Policy steps the horizon spans (length of per-policy-step ``q_ref`` / ``tau_policy`` sequences)."""
+        return math.ceil(self.steps / self.control_substeps)
+
+    def validate(self) -> DiffCfg:
+        """Check the settings; raise ``ValueError`` naming the first problem."""
+        check_solver(self.solver)
+        if not 0.0 < self.dt <= MAX_DT:
+            raise ValueError(
+                f"dt must lie in (0, {MAX_DT}] s for tape gradients to match finite differences, got {self.dt} "
+                "(at 0.002 s they were measured 36x off)"
+            )
+        for name in ("world_count", "steps", "control_substeps", "contacts_per_world", "collide_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("contact_ke", "contact_kd", "contact_kf", "contact_gap", "height_weight"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if self.contact_mu is not None and not self.contact_mu >= 0.0:
+            raise ValueError(f"contact_mu must be >= 0, got {self.contact_mu}")
+        return self
+
+
+# --- kernels ----------------------------------------------------------------------------------------------------
+
+
+@wp.kernel
+def decap_torque_kernel(
+    joint_q: wp.array[float],
+    joint_qd: wp.array[float],
+    q_index: wp.array2d[int],
+    qd_index: wp.array2d[int],
+    joint_group: wp.array[int],
+    segment: int,
+    q_ref: wp.array3d[float],
+    tau_policy: wp.array3d[float],
+    weight: wp.array[float],
+    kp: wp.array[float],
+    kd: wp.array[float],
+    tau_offset: wp.array[float],
+    tau_limit: wp.array[float],
+    joint_f: wp.array[float],
+):
+    """DecAP torque of joint j in world w [N·m] into ``joint_f``; launch dim (world_count, dof_count)."""
+    w, j = wp.tid()
+    q = joint_q[q_index[w, j]]
+    qd = joint_qd[qd_index[w, j]]
+    prior = kp[j] * (q_ref[segment, w, j] - q) - kd[j] * qd
+    tau = tau_policy[segment, w, j] + tau_offset[j] + weight[joint_group[j]] * prior
+    joint_f[qd_index[w, j]] = wp.clamp(tau, -tau_limit[j], tau_limit[j])
+
+
+@wp.kernel
+def joint_tracking_l2_kernel(
+    joint_q: wp.array[float],
+    q_index: wp.array2d[int],
+    segment: int,
+    q_ref: wp.array3d[float],
+    scale: float,
+    loss: wp.array[float],
+):
+    """Add ``scale * (q - q_ref)²`` of joint j in world w to ``loss[0]``; launch dim (world_count, dof_count)."""
+    w, j = wp.tid()
+    error = joint_q[q_index[w, j]] - q_ref[segment, w, j]
+    wp.atomic_add(loss, 0, scale * error * error)
+
+
+@wp.kernel
+def base_height_l2_kernel(
+    joint_q: wp.array[float],
+    z_index: wp.array[int],
+    height_ref: wp.array[float],
+    scale: float,
+    loss: wp.array[float],
+):
+    """Add ``scale * (z - height_ref)²`` of world w's base to ``loss[0]``; launch dim (world_count,)."""
+    w = wp.tid()
+    error = joint_q[z_index[w]] - height_ref[w]
+    wp.atomic_add(loss, 0, scale * error * error)
+
+
+# --- rollout ----------------------------------------------------------------------------------------------------
+
+_MASS_MATRIX_BUFFERS = ("M", "J", "P", "H", "L")  # SolverFeatherstone scratch shared across steps (newton 1.8)
+
+
+def _as_numpy(value, name: str) -> np.ndarray:
+    """A float64 NumPy copy of a NumPy array, torch tensor, sequence or scalar."""
+    if hasattr(value, "detach"):  # torch tensor, without importing torch
+        value = value.detach().cpu().numpy()
+    array = np.array(value, dtype=np.float64)
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} has non-finite values")
+    return array
+
+
+class DiffRollout:
+    """Taped short-horizon rollouts of the DecAP torque law on Featherstone, with gradients of a tracking loss.
+
+    Built once; every call reuses the model, solver, per-step states, controls, contact buffers and the tape.
+    Shapes below use W = ``world_count``, J = ``dof_count`` (actuated joints), G = ``group_count``,
+    S = ``cfg.segment_count`` (policy steps in the horizon).
+
+    Loss (rad², plus m² weighted by ``cfg.height_weight``), over the states after each of the T = ``cfg.steps``
+    physics steps, with ``seg(k)`` the policy step that physics step k belongs to:
+    ``L = mean_{k,w,j} (q[k+1,w,j] - q_ref[seg(k),w,j])² + height_weight * mean_{k,w} (z[k+1,w] - h_ref[w])²``.
+
+    Typical use by the trainer, with a learnable schedule of G groups::
+
+        loss, grads = rollout.loss_and_grad(joint_q, joint_qd, q_ref, tau_policy, schedule.weight(t))
+        schedule.update_from_gradient(t, grads["weight"])
+
+    Attributes:
+        spec: The robot.
+        cfg: The settings.
+        model: The ``requires_grad`` Newton model of W worlds.
+        layout: Index bookkeeping of the model's worlds.
+        device: The Warp device.
+        solver: The ``SolverFeatherstone``.
+        states: T + 1 states; ``states[k]`` is the state before physics step k of the latest rollout.
+        joint_group: Group index per actuated joint, shape (J,).
+        last_timing: Wall-clock seconds of the latest call: ``forward`` (taped in :meth:`loss_and_grad`),
+            ``backward`` and ``total``.
+    """
+
+    def __init__(
+        self,
+        spec: RobotSpec,
+        cfg: DiffCfg | None = None,
+        *,
+        joint_group: Sequence[int] | np.ndarray | None = None,
+    ) -> None:
+        """Builds the model, the solver and all rollout buffers.
+
+        Args:
+            spec: The robot.
+            cfg: Settings (default :class:`DiffCfg`).
+            joint_group: Group index per actuated joint in action order, shape (dof_count,), values 0..G-1 each
+                used; ``None`` puts every joint in one group (a scalar prior weight).
+
+        Raises:
+            ValueError: For an unusable setting, e.g. a solver without gradients (``mujoco``) or dt > 0.0005 s.
+        """
+        import newton
+
+        self.spec = spec
+        self.cfg = (cfg or DiffCfg()).validate()
+        cfg = self.cfg
+        dof_count = spec.dof_count
+        group = np.zeros(dof_count, dtype=np.int32) if joint_group is None else np.asarray(joint_group, np.int32)
+        if group.shape != (dof_count,) or group.min() < 0 or set(group.tolist()) != set(range(group.max() + 1)):
+            raise ValueError(
+                f"joint_group must give each of the {dof_count} joints a group index, using every index of "
+                f"0..G-1; got {group.tolist()}"
+            )
+        self.joint_group = group
+
+        sim_cfg = SimCfg(device=cfg.device, world_count=cfg.world_count, dt=cfg.dt, decimation=cfg.control_substeps,
+                         contact_gap=cfg.contact_gap, contacts_per_world=cfg.contacts_per_world)
+        self.model, self.layout = build_model(spec, sim_cfg, requires_grad=True)
+        model = self.model
+        self.device = model.device
+        mu = spec.friction if cfg.contact_mu is None else cfg.contact_mu
+        for array, value in ((model.shape_material_ke, cfg.contact_ke), (model.shape_material_kd, cfg.contact_kd),
+                             (model.shape_material_kf, cfg.contact_kf), (model.shape_material_mu, mu)):
+            array.fill_(value)
+
+        self.solver = newton.solvers.SolverFeatherstone(model)
+        self.pipeline = newton.CollisionPipeline(
+            model, rigid_contact_max=cfg.contacts_per_world * cfg.world_count, requires_grad=False
+        )
+        steps = cfg.steps
+        self.states = [model.state(requires_grad=True) for _ in range(steps + 1)]
+        self.controls = [model.control(requires_grad=True) for _ in range(steps)]
+        # One buffer per collision pass: the backward pass replays each step with the contacts it saw.
+        self.contacts = [self.pipeline.contacts() for _ in range(math.ceil(steps / cfg.collide_every))]
+        self._mass_buffers = self._allocate_mass_buffers() if cfg.private_mass_matrix else None
+
+        q_index, qd_index, z_index = self._joint_indices()
+        self._q_index = wp.array(q_index, dtype=int, device=self.device)
+        self._qd_index = wp.array(qd_index, dtype=int, device=self.device)
+        self._z_index = wp.array(z_index, dtype=int, device=self.device)
+        self._joint_group = wp.array(group, dtype=int, device=self.device)
+        self._tau_limit = wp.array([j.effort for j in spec.actuated_joints], dtype=float, device=self.device)
+
+        shape = (cfg.segment_count, cfg.world_count, dof_count)
+        self._q_ref = wp.zeros(shape, dtype=float, device=self.device)
+        self._tau_policy = wp.zeros(shape, dtype=float, device=self.device)
+        self._height_ref = wp.zeros(cfg.world_count, dtype=float, device=self.device)
+        self._params = {
+            "weight": wp.zeros(self.group_count, dtype=float, device=self.device, requires_grad=True),
+            "kp": wp.zeros(dof_count, dtype=float, device=self.device, requires_grad=True),
+            "kd": wp.zeros(dof_count, dtype=float, device=self.device, requires_grad=True),
+            "tau_offset": wp.zeros(dof_count, dtype=float, device=self.device, requires_grad=True),
+        }
+        self._loss = wp.zeros(1, dtype=float, device=self.device, requires_grad=True)
+        self._tape = wp.Tape()
+        self.last_timing: dict[str, float] = {}
+        log.info("differentiable rollout: %d worlds of %s, %d steps of %g s on %s", cfg.world_count, spec.name,
+                 steps, cfg.dt, self.device)
+
+    # --- sizes ---
+
+    @property
+    def world_count(self) -> int:
+        """Number of worlds W."""
+        return self.cfg.world_count
+
+    @property
+    def dof_count(self) -> int:
+        """Actuated joints per world J."""
+        return self.spec.dof_count
+
+    @property
+    def group_count(self) -> int:
+        """Number of prior-weight groups G."""
+        return int(self.joint_group.max()) + 1
+
+    @property
+    def coord_count(self) -> int:
+        """Joint coordinates per world (free joint 7 + J)."""
+        return self.layout.coord_count
+
+    @property
+    def velocity_count(self) -> int:
+        """Joint DoFs per world (free joint 6 + J)."""
+        return self.layout.dof_count
+
+    # --- public API ---
+
+    def loss_and_grad(
+        self,
+        joint_q,
+        joint_qd=None,
+        q_ref=None,
+        tau_policy=None,
+        weights=1.0,
+        *,
+        kp=None,
+        kd=None,
+        tau_offset=None,
+        height_ref=None,
+        wrt: Sequence[str] = ("weight",),
+    ) -> tuple[float, dict[str, np.ndarray]]:
+        """Rolls out on the tape from the given states and returns the loss and its gradients.
+
+        Args:
+            joint_q: Start coordinates, shape (W, 7 + J) or (7 + J,) for all worlds: base position [m],
+                quaternion xyzw, joint angles [rad]. NumPy array or torch tensor (any device).
+            joint_qd: Start velocities, shape (W, 6 + J) or (6 + J,): base linear and angular velocity (world
+                frame) [m/s, rad/s], joint velocities [rad/s]; ``None`` for zeros.
+            q_ref: Reference joint angles [rad]: shape (J,), (W, J) held over the horizon, or (S, W, J) one per
+                policy step; ``None`` for the spec's default pose.
+            tau_policy: Policy torque [N·m] (the scaled action), same shapes as ``q_ref``; ``None`` for zeros.
+            weights: Prior weight per group, a scalar or shape (G,), dimensionless.
+            kp: Prior stiffness per joint [N·m/rad], shape (J,) or scalar; ``None`` for the spec's ``prior_kp``.
+            kd: Prior damping per joint [N·m·s/rad], shape (J,) or scalar; ``None`` for the spec's ``prior_kd``.
+            tau_offset: Constant torque added per joint [N·m], shape (J,) or scalar; ``None`` for zeros.
+            height_ref: Base-height reference per world [m], shape (W,) or scalar, used when
+                ``cfg.height_weight > 0``; ``None`` keeps each world's start height.
+            wrt: Parameters to return gradients for, from :data:`PARAMETERS`.
+
+        Returns:
+            ``(loss, grads)``: the loss [rad²] and, per name in ``wrt``, dL/d(parameter): ``weight`` shape (G,),
+            ``kp`` / ``kd`` / ``tau_offset`` shape (J,).
+        """
+        unknown = [name for name in wrt if name not in PARAMETERS]
+        if unknown:
+            raise ValueError(f"cannot differentiate w.r.t. {unknown}; valid: {', '.join(PARAMETERS)}")
+        self._set_inputs(joint_q, joint_qd, q_ref, tau_policy, weights, kp, kd, tau_offset, height_ref)
+        tape = self._tape
+        start = time.perf_counter()
+        try:
+            loss = self._forward(tape)
+            forward = time.perf_counter() - start
+            tape.backward(self._loss)
+            grads = {name: self._params[name].grad.numpy().astype(np.float64) for name in wrt}
+            total = time.perf_counter() - start
+        finally:
+            tape.reset()  # zeroes every gradient the tape touched and forgets the launches, also after an error
+        self.last_timing = {"forward": forward, "backward": total - forward, "total": total}
+        return loss, grads
+
+    def loss(
+        self,
+        joint_q,
+        joint_qd=None,
+        q_ref=None,
+        tau_policy=None,
+        weights=1.0,
+        *,
+        kp=None,
+        kd=None,
+        tau_offset=None,
+        height_ref=None,
+    ) -> float:
+        """The loss of :meth:`loss_and_grad` (same arguments and forward), without recording a tape."""
+        self._set_inputs(joint_q, joint_qd, q_ref, tau_policy, weights, kp, kd, tau_offset, height_ref)
+        start = time.perf_counter()
+        loss = self._forward(None)
+        self.last_timing = {"forward": time.perf_counter() - start}
+        return loss
+
+    def settle(self, seconds: float = 0.5, joint_q=None, q_ref=None) -> tuple[np.ndarray, np.ndarray]:
+        """Runs the full-weight prior (``w = 1``, no policy torque) from ``joint_q`` and returns the end state.
+
+        A way to obtain standing start states: from the spawn pose the robot drops onto its feet and settles.
+
+        Args:
+            seconds: Simulated time [s].
+            joint_q: Start coordinates, shape (W, 7 + J) or (7 + J,); ``None`` for the spawn pose.
+            q_ref: Reference joint angles [rad], shape (J,) or (W, J); ``None`` for the default pose.
+
+        Returns:
+            ``(joint_q, joint_qd)``, shapes (W, 7 + J) and (W, 6 + J), float64.
+        """
+        import newton
+
+        joint_q = initial_joint_q(self.spec) if joint_q is None else joint_q
+        self._set_inputs(joint_q, None, q_ref, None, 1.0, None, None, None, None)
+        state, scratch = self.states[0], self.states[1]
+        newton.eval_fk(self.model, state.joint_q, state.joint_qd, state)
+        for _ in range(round(seconds / self.cfg.dt)):
+            self._step(state, scratch, self.controls[0], self.contacts[0], 0)
+            state, scratch = scratch, state
+        shape_q, shape_qd = (self.world_count, self.coord_count), (self.world_count, self.velocity_count)
+        return (state.joint_q.numpy().reshape(shape_q).astype(np.float64),
+                state.joint_qd.numpy().reshape(shape_qd).astype(np.float64))
+
+    def joint_q_trajectory(self) -> np.ndarray:
+        """Joint coordinates of the latest rollout, shape (T + 1, W, 7 + J): start state, then after each step."""
+        shape = (self.world_count, self.coord_count)
+        return np.stack([state.joint_q.numpy().reshape(shape) for state in self.states]).astype(np.float64)
+
+    # --- internals ---
+
+    def _forward(self, tape) -> float:
+        """Runs the rollout from ``states[0]`` (recording kernels on ``tape`` unless ``None``); returns the loss."""
+        import newton
+
+        cfg = self.cfg
+        self._loss.zero_()
+        state0 = self.states[0]
+        newton.eval_fk(self.model, state0.joint_q, state0.joint_qd, state0)
+        recording = tape if tape is not None else contextlib.nullcontext()
+        joint_scale = 1.0 / (cfg.steps * self.world_count * self.dof_count)
+        height_scale = cfg.height_weight / (cfg.steps * self.world_count)
+        for k in range(cfg.steps):
+            segment = k // cfg.control_substeps
+            state_in, state_out = self.states[k], self.states[k + 1]
+            if self._mass_buffers is not None:
+                for name, array in self._mass_buffers[k].items():
+                    setattr(self.solver, name, array)
+            contacts = self.contacts[k // cfg.collide_every]
+            if k % cfg.collide_every == 0:
+                self._collide(state_in, contacts)
+            with recording:
+                self._step(state_in, state_out, self.controls[k], contacts, segment, collide=False)
+                wp.launch(joint_tracking_l2_kernel, dim=(self.world_count, self.dof_count),
+                          inputs=[state_out.joint_q, self._q_index, segment, self._q_ref, joint_scale],
+                          outputs=[self._loss], device=self.device)
+                if cfg.height_weight > 0.0:
+                    wp.launch(base_height_l2_kernel, dim=self.world_count,
+                              inputs=[state_out.joint_q, self._z_index, self._height_ref, height_scale],
+                              outputs=[self._loss], device=self.device)
+        return float(self._loss.numpy()[0])
+
+    def _collide(self, state, contacts) -> None:
+        # Outside any tape: the contact set is piecewise constant, and a recorded collision pass would cost
+        # backward time without contributing gradient (see the module docstring).
+        self.pipeline.collide(state, contacts)
+
+    def _step(self, state_in, state_out, control, contacts, segment: int, collide: bool = True) -> None:
+        """One physics step under the DecAP law: torque kernel into ``control.joint_f``, then the solver."""
+        if collide:
+            self._collide(state_in, contacts)
+        p = self._params
+        wp.launch(
+            decap_torque_kernel,
+            dim=(self.world_count, self.dof_count),
+            inputs=[state_in.joint_q, state_in.joint_qd, self._q_index, self._qd_index, self._joint_group, segment,
+                    self._q_ref, self._tau_policy, p["weight"], p["kp"], p["kd"], p["tau_offset"], self._tau_limit],
+            outputs=[control.joint_f],
+            device=self.device,
+        )
+        self.solver.step(state_in, state_out, control, contacts, self.cfg.dt)
+
+    def _set_inputs(self, joint_q, joint_qd, q_ref, tau_policy, weights, kp, kd, tau_offset, height_ref) -> None:
+        """Validate the call's inputs and copy them into the rollout's buffers."""
+        W, J, G = self.world_count, self.dof_count, self.group_count
+        spec = self.spec
+        q0 = self._per_world(joint_q, "joint_q", self.coord_count)
+        qd0 = np.zeros((W, self.velocity_count)) if joint_qd is None else self._per_world(
+            joint_qd, "joint_qd", self.velocity_count)
+        self.states[0].joint_q.assign(q0.reshape(-1).astype(np.float32))
+        self.states[0].joint_qd.assign(qd0.reshape(-1).astype(np.float32))
+        default_pose = spec.per_joint(spec.default_joint_pos)
+        self._q_ref.assign(self._per_segment(default_pose if q_ref is None else q_ref, "q_ref"))
+        self._tau_policy.assign(self._per_segment(0.0 if tau_policy is None else tau_policy, "tau_policy"))
+        values = {
+            "weight": (weights, G),
+            "kp": (spec.per_joint(spec.prior_kp) if kp is None else kp, J),
+            "kd": (spec.per_joint(spec.prior_kd) if kd is None else kd, J),
+            "tau_offset": (0.0 if tau_offset is None else tau_offset, J),
+        }
+        for name, (value, size) in values.items():
+            array = _as_numpy(value, name)
+            if array.ndim > 1 or array.size not in (1, size):
+                raise ValueError(f"{name} must be a scalar or have shape ({size},), got shape {array.shape}")
+            self._params[name].assign(np.broadcast_to(array.reshape(-1), (size,)).astype(np.float32))
+        if height_ref is None:
+            height = q0[:, 2]  # the free joint's z coordinate: base height [m]
+        else:
+            height = _as_numpy(height_ref, "height_ref")
+            if height.size not in (1, W):
+                raise ValueError(f"height_ref must be a scalar or have shape ({W},), got shape {height.shape}")
+        self._height_ref.assign(np.broadcast_to(height.reshape(-1), (W,)).astype(np.float32))
+
+    def _per_world(self, value, name: str, size: int) -> np.ndarray:
+        array = _as_numpy(value, name)
+        if array.shape == (size,):
+            array = np.broadcast_to(array, (self.world_count, size))
+        if array.shape != (self.world_count, size):
+            raise ValueError(f"{name} must have shape ({self.world_count}, {size}) or ({size},), got {array.shape}")
+        return array
+
+    def _per_segment(self, value, name: str) -> np.ndarray:
+        """A (S, W, J) float32 array from a scalar, (J,), (W, J) or (S, W, J) input."""
+        W, J, S = self.world_count, self.dof_count, self.cfg.segment_count
+        array = _as_numpy(value, name)
+        if array.ndim == 3 and array.shape != (S, W, J):
+            raise ValueError(
+                f"{name} per policy step must have shape ({S}, {W}, {J}) (policy steps in {self.cfg.steps} physics "
+                f"steps of {self.cfg.control_substeps}), got {array.shape}"
+            )
+        if array.ndim < 3 and array.shape not in ((), (J,), (W, J)):
+            raise ValueError(f"{name} must have shape ({J},), ({W}, {J}) or ({S}, {W}, {J}), got {array.shape}")
+        return np.ascontiguousarray(np.broadcast_to(array, (S, W, J)), dtype=np.float32)
+
+    def _joint_indices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per world and actuated joint, its index into ``joint_q`` and ``joint_qd``; per world the base z index.
+
+        Returns:
+            ``q_index`` (W, J), ``qd_index`` (W, J), ``z_index`` (W,), int32.
+        """
+        model, layout = self.model, self.layout
+        q_start = model.joint_q_start.numpy()
+        qd_start = model.joint_qd_start.numpy()
+        dof_starts = np.append(qd_start, model.joint_dof_count)
+        revolute = [i for i in range(model.joint_count) if dof_starts[i + 1] - dof_starts[i] == 1]
+        J = self.dof_count
+        if len(revolute) != self.world_count * J:
+            raise ValueError(f"expected {self.world_count * J} one-DoF joints, found {len(revolute)}")
+        q_index = q_start[revolute].reshape(self.world_count, J)
+        qd_index = qd_start[revolute].reshape(self.world_count, J)
+        world_q = np.arange(self.world_count) * layout.coord_count
+        world_qd = np.arange(self.world_count) * layout.dof_count
+        # replicate() lays worlds out contiguously: world w's free joint first, then its joints in action order
+        if not (np.array_equal(q_index, world_q[:, None] + FREE_COORDS + np.arange(J))
+                and np.array_equal(qd_index, world_qd[:, None] + FREE_DOFS + np.arange(J))):
+            raise ValueError("unexpected joint layout: worlds are not contiguous free joint + joints in action order")
+        return q_index.astype(np.int32), qd_index.astype(np.int32), (world_q + 2).astype(np.int32)
+
+    def _allocate_mass_buffers(self) -> list[dict[str, wp.array]]:
+        """Per step, private copies of the solver's mass-matrix scratch arrays (see the module docstring)."""
+        solver = self.solver
+        missing = [name for name in _MASS_MATRIX_BUFFERS if not isinstance(getattr(solver, name, None), wp.array)]
+        if missing or solver.use_tile_gemm:
+            raise RuntimeError(
+                f"SolverFeatherstone no longer has the scratch buffers {missing} this code swaps per step "
+                "(written for newton 1.8); set DiffCfg.private_mass_matrix=False"
+            )
+        return [{name: wp.zeros_like(getattr(solver, name)) for name in _MASS_MATRIX_BUFFERS}
+                for _ in range(self.cfg.steps)]
+
+
+# --- gradient check ---------------------------------------------------------------------------------------------
+
+
+def standing_scenario(rollout: DiffRollout, seed: int = 0, settle_seconds: float = 0.5,
+                      offset: float = 0.1) -> dict[str, np.ndarray]:
+    """Start states and references of a standing robot whose reference differs from its pose.
+
+    The robot drops from the spawn pose onto its feet and settles for ``settle_seconds`` under the full prior; the
+    reference is the settled pose plus a seeded uniform offset in ``[-offset, offset]`` per world and joint.
+
+    Returns:
+        ``joint_q`` (W, 7 + J), ``joint_qd`` (W, 6 + J), ``q_ref`` (W, J) [rad], ``tau_policy`` zeros (W, J).
+    """
+    joint_q, joint_qd = rollout.settle(settle_seconds)
+    rng = np.random.default_rng(seed)
+    q_ref = joint_q[:, FREE_COORDS:] + rng.uniform(-offset, offset, (rollout.world_count, rollout.dof_count))
+    return {"joint_q": joint_q, "joint_qd": joint_qd, "q_ref": q_ref,
+            "tau_policy": np.zeros((rollout.world_count, rollout.dof_count))}
+
+
+def _relative_error(tape: np.ndarray, fd: np.ndarray) -> float:
+    return float(np.linalg.norm(tape - fd) / max(float(np.linalg.norm(fd)), 1e-12))
+
+
+def gradient_check(
+    rollout: DiffRollout,
+    scenario: dict[str, np.ndarray],
+    weights: float | Sequence[float] = 0.5,
+    wrt: Sequence[str] = PARAMETERS,
+    rel_eps: float = 1e-2,
+) -> dict:
+    """Tape gradients against central finite differences of the same (untaped, float32) forward.
+
+    Prior weights are checked per group (``eps = rel_eps * max(|w_g|, 0.1)``). Kp, Kd and the torque offset, one
+    value per joint, are checked along the unit direction ``u`` of their tape gradient, which carries the largest
+    signal: ``g·u`` against ``(L(p + eps·u) - L(p - eps·u)) / (2 eps)`` with ``eps = rel_eps * max(max|p|, 1)``
+    in the parameter's unit. Step sizes much below 1e-2 relative drown in float32 round-off of a 200-step
+    forward; much larger ones average over contact events.
+
+    Args:
+        rollout: The rollout.
+        scenario: Inputs of :meth:`DiffRollout.loss_and_grad` (e.g. from :func:`standing_scenario`).
+        weights: Prior weight(s) at which to differentiate.
+        wrt: Parameters to check, from :data:`PARAMETERS`.
+        rel_eps: Relative finite-difference step.
+
+    Returns:
+        A JSON-ready dict: ``loss``, per parameter ``tape`` / ``fd`` / ``rel_error`` / ``eps``, ``max_rel_error``,
+        ``repeatable`` (two taped calls gave identical results), ``timing_s`` (of the second, warm call:
+        ``forward`` taped, ``backward``, ``total`` per loss_and_grad, and ``forward_untaped``).
+    """
+    weight = np.broadcast_to(np.asarray(weights, dtype=np.float64).reshape(-1), (rollout.group_count,)).copy()
+    base = {
+        "weight": weight,
+        "kp": rollout.spec.per_joint(rollout.spec.prior_kp),
+        "kd": rollout.spec.per_joint(rollout.spec.prior_kd),
+        "tau_offset": np.zeros(rollout.dof_count),
+    }
+    inputs = dict(scenario)
+
+    def loss_at(name: str, value: np.ndarray) -> float:
+        params = {k: v for k, v in base.items() if k != "weight"}
+        point = base["weight"]
+        if name == "weight":
+            point = value
+        else:
+            params[name] = value
+        return rollout.loss(weights=point, **inputs, **params)
+
+    params = {k: v for k, v in base.items() if k != "weight"}
+    first = rollout.loss_and_grad(weights=weight, wrt=wrt, **inputs, **params)
+    loss, grads = rollout.loss_and_grad(weights=weight, wrt=wrt, **inputs, **params)
+    timing = dict(rollout.last_timing)
+    repeatable = first[0] == loss and all(np.array_equal(first[1][k], grads[k]) for k in wrt)
+    rollout.loss(weights=weight, **inputs, **params)
+    timing["forward_untaped"] = rollout.last_timing["forward"]
+
+    report: dict = {"loss": loss, "params": {}}
+    for name in wrt:
+        tape = grads[name]
+        if name == "weight":
+            fd = np.zeros_like(tape)
+            eps = rel_eps * np.maximum(np.abs(weight), 0.1)
+            for g in range(rollout.group_count):
+                step = np.zeros_like(weight)
+                step[g] = eps[g]
+                fd[g] = (loss_at(name, weight + step) - loss_at(name, weight - step)) / (2.0 * eps[g])
+            entry = {"tape": tape.tolist(), "fd": fd.tolist(), "eps": eps.tolist(),
+                     "rel_error": _relative_error(tape, fd)}
+        else:
+            norm = float(np.linalg.norm(tape))
+            direction = tape / norm if norm > 0 else np.full_like(tape, 1.0 / math.sqrt(tape.size))
+            eps = rel_eps * max(float(np.abs(base[name]).max()), 1.0)
+            fd = (loss_at(name, base[name] + eps * direction) - loss_at(name, base[name] - eps * direction)) / (2 * eps)
+            along = float(tape @ direction)
+            entry = {"tape_along_gradient": along, "fd_along_gradient": fd, "eps": eps,
+                     "rel_error": _relative_error(np.array([along]), np.array([fd])), "tape": tape.tolist()}
+        report["params"][name] = entry
+    report["max_rel_error"] = max(entry["rel_error"] for entry in report["params"].values())
+    report["repeatable"] = bool(repeatable)
+    report["timing_s"] = timing
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m decap_diff.sim.diff --check ...``: gradient check, JSON on stdout (and in ``--json FILE``)."""
+    from decap_diff.robots import get_spec, robot_names
+
+    parser = argparse.ArgumentParser(prog="python -m decap_diff.sim.diff", description=__doc__.split("\n")[0])
+    parser.add_argument("--check", action="store_true", help="run the tape-vs-finite-difference gradient check")
+    parser.add_argument("--robot", default="go1", choices=robot_names())
+    parser.add_argument("--worlds", type=int, default=2)
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--dt", type=float, default=0.0005)
+    parser.add_argument("--device", default="", help="cpu, cuda or cuda:N (default: CUDA when present)")
+    parser.add_argument("--solver", default="featherstone")
+    parser.add_argument("--collide-every", type=int, default=1, help="physics steps per collision pass")
+    parser.add_argument("--groups", default="", help="comma-separated joint-name patterns, one group each "
+                        "(e.g. hip,thigh,calf); default: one scalar weight")
+    parser.add_argument("--weight", type=float, default=0.5, help="prior weight at which to differentiate")
+    parser.add_argument("--wrt", default=",".join(PARAMETERS), help=f"parameters to check, from {PARAMETERS}")
+    parser.add_argument("--rel-eps", type=float, default=1e-2, help="relative finite-difference step")
+    parser.add_argument("--settle", type=float, default=0.5, help="settling time before the rollout [s]")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threshold", type=float, default=0.05, help="largest acceptable relative error")
+    parser.add_argument("--json", default="", help="also write the report to this file")
+    args = parser.parse_args(argv)
+    if not args.check:
+        parser.error("nothing to do: pass --check")
+    wp.config.log_level = wp.LOG_WARNING  # Warp reports module loads on stdout, which carries the JSON
+
+    spec = get_spec(args.robot)
+    cfg = DiffCfg(device=args.device, world_count=args.worlds, steps=args.steps, dt=args.dt, solver=args.solver,
+                  collide_every=args.collide_every)
+    groups = groups_by_name(spec.joint_names, args.groups.split(",")) if args.groups else None
+    wrt = tuple(name for name in args.wrt.split(",") if name)
+    build_start = time.perf_counter()
+    rollout = DiffRollout(spec, cfg, joint_group=groups)
+    build_s = time.perf_counter() - build_start
+    scenario = standing_scenario(rollout, seed=args.seed, settle_seconds=args.settle)
+    report = gradient_check(rollout, scenario, weights=args.weight, wrt=wrt, rel_eps=args.rel_eps)
+    report = {
+        "robot": spec.name,
+        "device": str(rollout.device),
+        "worlds": cfg.world_count,
+        "steps": cfg.steps,
+        "dt": cfg.dt,
+        "horizon_s": cfg.horizon,
+        "solver": cfg.solver,
+        "weight": args.weight,
+        "group_count": rollout.group_count,
+        "joint_group": rollout.joint_group.tolist(),
+        "threshold": args.threshold,
+        "passed": report["max_rel_error"] <= args.threshold and report["repeatable"],
+        **report,
+        "build_s": build_s,
+        "start_base_height_m": scenario["joint_q"][:, 2].tolist(),
+        "config": asdict(cfg),
+    }
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.json:
+        with open(args.json, "w") as f:
+            f.write(text + "\n")
+    return 0 if report["passed"] else 1
+
+
+if __name__ == "__main__":
+    # Run the package module's main, so its kernels (not a second copy under ``__main__``) are compiled and cached.
+    from decap_diff.sim.diff import main as _main
+
+    sys.exit(_main())

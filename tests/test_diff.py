@@ -1,0 +1,157 @@
+"""Differentiable rollouts (decap_diff.sim.diff): tape vs finite differences, signs, invariants, refusals (CPU)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from decap_diff.robots import get_spec
+from decap_diff.sim.diff import (
+    PARAMETERS,
+    DiffCfg,
+    DiffRollout,
+    check_solver,
+    gradient_check,
+    groups_by_name,
+    main,
+    standing_scenario,
+)
+
+WEIGHT = 0.5  # mid-decay prior weight, where the learnable schedule needs dL/dw
+TOLERANCE = 0.05  # relative error of tape vs central differences
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return get_spec("go1")
+
+
+@pytest.fixture(scope="module")
+def rollout(spec):
+    """2 Go1 worlds on a plane, 200 steps of 0.5 ms (0.1 s), one scalar prior weight."""
+    return DiffRollout(spec, DiffCfg(device="cpu", world_count=2))
+
+
+@pytest.fixture(scope="module")
+def scenario(rollout):
+    """Standing on its feet after 0.5 s under the full prior; reference = settled pose ± 0.1 rad, no policy torque."""
+    return standing_scenario(rollout, seed=0, settle_seconds=0.5)
+
+
+@pytest.fixture(scope="module")
+def check(rollout, scenario):
+    return gradient_check(rollout, scenario, weights=WEIGHT, wrt=PARAMETERS)
+
+
+def test_scenario_is_standing(scenario):
+    base_height = scenario["joint_q"][:, 2]
+    assert np.all((base_height > 0.22) & (base_height < 0.33)), base_height
+    quaternion_xy = scenario["joint_q"][:, 3:5]  # roll/pitch components of the base quaternion (xyzw)
+    assert np.abs(quaternion_xy).max() < 0.05
+
+
+def test_tape_matches_central_differences(check):
+    errors = {name: entry["rel_error"] for name, entry in check["params"].items()}
+    assert max(errors.values()) <= TOLERANCE, json.dumps(check["params"], indent=1)
+
+
+def test_more_prior_means_less_tracking_error(check):
+    # Zero policy torque and a reference away from the pose: a stronger prior pulls harder towards it, so dL/dw < 0.
+    (dloss_dw,) = check["params"]["weight"]["tape"]
+    assert dloss_dw < 0.0
+    assert abs(dloss_dw) > 1e-2 * check["loss"]  # not a silent zero
+
+
+def test_repeated_calls_are_identical(rollout, scenario, check):
+    assert check["repeatable"]
+    other = dict(scenario, q_ref=scenario["q_ref"] + 0.05, tau_policy=np.ones_like(scenario["tau_policy"]))
+    loss_other, grads_other = rollout.loss_and_grad(weights=0.9, wrt=PARAMETERS, **other)
+    loss, grads = rollout.loss_and_grad(weights=WEIGHT, wrt=PARAMETERS, **scenario)
+    assert loss != loss_other
+    assert loss == check["loss"]
+    for name in PARAMETERS:
+        np.testing.assert_array_equal(grads[name], np.asarray(check["params"][name]["tape"]), err_msg=name)
+
+
+def test_group_gradients_sum_to_single_weight_gradient(spec, rollout, scenario, check):
+    groups = groups_by_name(spec.joint_names, ("hip", "thigh", "calf"))
+    assert groups.tolist() == [0, 1, 2] * 4
+    grouped = DiffRollout(spec, rollout.cfg, joint_group=groups)
+    assert grouped.group_count == 3
+    per_group = gradient_check(grouped, scenario, weights=[WEIGHT] * 3, wrt=("weight",))
+    assert per_group["loss"] == pytest.approx(check["loss"], rel=1e-6)  # same forward: equal weights
+    tape = np.asarray(per_group["params"]["weight"]["tape"])
+    assert np.all(tape != 0.0)
+    (single,) = check["params"]["weight"]["tape"]
+    assert tape.sum() == pytest.approx(single, rel=1e-4)  # chain rule: d/dw L(w, w, w) = sum_g dL/dw_g
+    assert per_group["params"]["weight"]["rel_error"] <= TOLERANCE, per_group["params"]["weight"]
+
+
+def test_per_policy_step_inputs_and_torch(rollout, scenario):
+    import torch
+
+    held = rollout.loss(weights=WEIGHT, **scenario)
+    segments = rollout.cfg.segment_count
+    assert segments == 5  # 200 physics steps of 40 per 0.02 s policy step
+    sequence = dict(scenario, q_ref=np.broadcast_to(scenario["q_ref"], (segments, *scenario["q_ref"].shape)))
+    assert rollout.loss(weights=WEIGHT, **sequence) == held
+    as_torch = {name: torch.as_tensor(value) for name, value in scenario.items()}
+    assert rollout.loss(weights=torch.tensor(WEIGHT), **as_torch) == held
+    # A reference that moves away after the first policy step tracks worse than the held one.
+    moving = sequence["q_ref"].copy()
+    moving[1:] += 0.2
+    assert rollout.loss(weights=WEIGHT, **dict(scenario, q_ref=moving)) > held
+
+
+def test_mujoco_is_refused(spec):
+    with pytest.raises(ValueError, match="zero gradients"):
+        check_solver("mujoco")
+    with pytest.raises(ValueError, match="mujoco.*zero gradients.*featherstone"):
+        DiffRollout(spec, DiffCfg(device="cpu", solver="mujoco"))
+    with pytest.raises(ValueError, match="unknown solver 'xyz'.*featherstone"):
+        DiffCfg(solver="xyz").validate()
+
+
+def test_bad_settings_and_inputs_are_named(spec, rollout, scenario):
+    with pytest.raises(ValueError, match="dt must lie in"):
+        DiffCfg(dt=0.002).validate()
+    with pytest.raises(ValueError, match="joint_group"):
+        DiffRollout(spec, DiffCfg(device="cpu"), joint_group=[0, 2] * 6)  # group 1 unused
+    with pytest.raises(ValueError, match="cannot differentiate.*'stiffness'"):
+        rollout.loss_and_grad(wrt=("stiffness",), **scenario)
+    with pytest.raises(ValueError, match="weight must be a scalar or have shape \\(1,\\)"):
+        rollout.loss(weights=[0.5, 0.5], **scenario)
+    with pytest.raises(ValueError, match="q_ref per policy step must have shape \\(5, 2, 12\\)"):
+        rollout.loss(**dict(scenario, q_ref=np.zeros((3, 2, 12))))
+    with pytest.raises(ValueError, match="joint_q must have shape \\(2, 19\\)"):
+        rollout.loss(**dict(scenario, joint_q=np.zeros((3, 19))))
+    with pytest.raises(ValueError, match="non-finite"):
+        rollout.loss(**dict(scenario, q_ref=np.full((2, 12), np.nan)))
+
+
+def test_check_command_writes_json(tmp_path, capsys):
+    path = tmp_path / "check.json"
+    code = main(["--check", "--device", "cpu", "--steps", "40", "--settle", "0.3", "--wrt", "weight",
+                 "--json", str(path)])
+    report = json.loads(path.read_text())
+    assert json.loads(capsys.readouterr().out) == report
+    assert code == 0 and report["passed"]
+    assert report["steps"] == 40 and report["worlds"] == 2 and report["config"]["dt"] == 0.0005
+    assert report["params"]["weight"]["rel_error"] <= TOLERANCE
+    assert set(report["timing_s"]) == {"forward", "backward", "total", "forward_untaped"}
+
+
+def test_loss_is_the_documented_mean(spec, rollout, scenario):
+    # L = mean_{k,w,j} (q[k+1] - q_ref)² + height_weight * mean_{k,w} (z[k+1] - h_ref)², recomputed from the states.
+    with_height = DiffRollout(spec, DiffCfg(device="cpu", world_count=2, height_weight=4.0))
+    height_ref = scenario["joint_q"][:, 2] + 0.01
+    loss, grads = with_height.loss_and_grad(weights=WEIGHT, height_ref=height_ref, **scenario)
+    trajectory = with_height.joint_q_trajectory()[1:]
+    joints = np.mean((trajectory[:, :, 7:] - scenario["q_ref"]) ** 2)
+    height = np.mean((trajectory[:, :, 2] - height_ref) ** 2)
+    assert height > 0.0
+    assert loss == pytest.approx(joints + 4.0 * height, rel=1e-4)
+    assert rollout.loss(weights=WEIGHT, **scenario) == pytest.approx(joints, rel=1e-4)
+    assert np.isfinite(grads["weight"]).all()
