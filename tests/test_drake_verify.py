@@ -44,9 +44,9 @@ OBS_DIM = 42
 TORQUE_SCALE = 5.0
 
 
-def _arch(obs_dim: int = OBS_DIM) -> dict:
-    return {"type": "mlp", "input_dim": obs_dim, "output_dim": 12, "hidden_dims": [16, 16], "activation": "elu",
-            "obs_normalization": False}
+def _arch(hidden: list[int] | None = None) -> dict:
+    return {"type": "mlp", "input_dim": OBS_DIM, "output_dim": 12, "hidden_dims": hidden or [16, 16],
+            "activation": "elu", "obs_normalization": False}
 
 
 def _bundle(*, zero: bool = False, torque_bias: np.ndarray | None = None, deployment: str = "deploy",
@@ -286,6 +286,34 @@ def test_feedforward_torques_reach_the_named_joints(tmp_path):
     run_rollout(policy, "torque", 0, 0, RolloutCfg(duration=0.04), recorder=probe)  # in the air (2 cm drop)
     assert probe.force_z[0] == 0.0
     np.testing.assert_allclose(probe.torque[0], np.clip(wanted, -effort, effort), rtol=1e-6)
+
+
+def test_torque_controller_stands_with_a_pd_written_as_a_torque_network(tmp_path):
+    """A torque network that computes τ = −Kp·q_rel − Kd·q̇ from its observation stands without Drake's PD.
+
+    The observation must put each joint's position and velocity where the layout says and the torque must reach
+    the same joint: a wrong joint mapping anywhere makes this PD push the wrong joints and the robot fall.
+    """
+    kp, kd, offset = 20.0, 0.3, 50.0  # the offset keeps the ELU layers in their linear range
+    bundle = _bundle(zero=True)
+    actor = build_actor(_arch([24, 24]))
+    start_q, start_qd = 6, 18  # joint_pos_rel and joint_vel (scale 0.05) in LAYOUT
+    with torch.no_grad():
+        first = torch.zeros(24, OBS_DIM)
+        first[:12, start_q:start_q + 12] = torch.eye(12)
+        first[12:, start_qd:start_qd + 12] = torch.eye(12)
+        actor.mlp[0].weight.copy_(first)
+        actor.mlp[0].bias.fill_(offset)
+        actor.mlp[2].weight.copy_(torch.eye(24))
+        actor.mlp[2].bias.zero_()
+        gains = torch.cat([torch.full((12,), -kp), torch.full((12,), -kd / 0.05)]) / TORQUE_SCALE
+        actor.mlp[4].weight.copy_(torch.cat([torch.diag(gains[:12]), torch.diag(gains[12:])], dim=1))
+        actor.mlp[4].bias.fill_(-offset * float(gains[0] + gains[12]))
+    bundle.networks["torque"] = NetworkSpec(_arch([24, 24]), actor.state_dict(), "torque", TORQUE_SCALE)
+    save_bundle(bundle, tmp_path / "pd_torque.pt")
+    metrics = run_rollout(load_policy(tmp_path / "pd_torque.pt"), "torque", 1, 0, RolloutCfg(duration=2.0)).metrics
+    assert not metrics["fell"], metrics
+    assert metrics["base_height_mean"] > 0.2 and metrics["pitch_max"] < 0.2
 
 
 # --- rollouts, reports, determinism ---------------------------------------------------------------------------
