@@ -62,11 +62,13 @@ def resolve_scale(cfg: Config) -> Scale:
 
 
 def git_commit() -> str:
+    """The commit of the code being run, or ``unknown`` outside a git checkout."""
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, timeout=5)
-        return out.stdout.strip() or "unknown"
+        out = subprocess.run(["git", "rev-parse", "--verify", "HEAD"], cwd=REPO, capture_output=True, text=True,
+                             timeout=5)
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+    return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
 
 
 def _sim_cfg(cfg: Config, scale: Scale, world_count: int | None = None):
@@ -277,7 +279,9 @@ def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
         networks=networks,
         deployment_gains=Gains(spec.per_joint(spec.deploy_kp).tolist(), spec.per_joint(spec.deploy_kd).tolist()),
         prior=PriorSpec(schedule.name, env.prior_weight, spec.per_joint(spec.prior_kp).tolist(),
-                        spec.per_joint(spec.prior_kd).tolist(), env.global_step, schedule.state_dict()),
+                        spec.per_joint(spec.prior_kd).tolist(), env.global_step,
+                        # the optimizer's moments are training state (kept in the checkpoint), not deployment
+                        {k: v for k, v in schedule.state_dict().items() if k != "optimizer"}),
         config=OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True),
         git_commit=git_commit(),
     )

@@ -101,6 +101,7 @@ class EnvCfg:
         reset_base_vel: Base linear and angular velocities at reset are U(−v, v) per axis [m/s, rad/s].
         max_tilt: Terminate when roll or pitch exceeds this [rad] (contact terminations come from the spec).
         contact_max_dist: Contacts closer than this count as touching [m].
+        blowup_speed: A joint speed above this marks a world as blown up (reset, no reward) [rad/s].
         commands: Command sampling.
         terrain: Ground (flat by default).
     """
@@ -121,6 +122,7 @@ class EnvCfg:
     reset_base_vel: float = 0.5
     max_tilt: float = 1.0
     contact_max_dist: float = 0.0
+    blowup_speed: float = 1000.0
     commands: CommandCfg = field(default_factory=CommandCfg)
     terrain: TerrainCfg = field(default_factory=TerrainCfg)
 
@@ -346,11 +348,11 @@ class LeggedEnv:
     def _prior_weight_per_joint(self) -> torch.Tensor:
         w = self.schedule.weight(self.global_step)
         if isinstance(w, torch.Tensor) and w.numel() > 1:
-            groups = torch.as_tensor(self._joint_groups(w.numel()), device=self.torch_device)
+            groups = torch.as_tensor(self.joint_groups(w.numel()), device=self.torch_device)
             return w.to(self.torch_device, torch.float32)[groups]
         return torch.full((self.num_actions,), float(w), device=self.torch_device)
 
-    def _joint_groups(self, group_count: int) -> np.ndarray:
+    def joint_groups(self, group_count: int) -> np.ndarray:
         """Joint -> schedule group: joints grouped by their position within each leg (e.g. hip/thigh/calf)."""
         per_leg = self.num_actions // len(self.spec.feet)
         return (np.arange(self.num_actions) % per_leg) % group_count
@@ -396,7 +398,7 @@ class LeggedEnv:
             with wp.ScopedCapture(self.model.device) as capture:
                 self._substeps()
             self._graph = capture.graph
-            # Warm-up and capture each stepped the physics once more; the states stay valid, so carry on.
+            # The warm-up stepped the physics once more (capture only records); the states stay valid.
         wp.capture_launch(self._graph)
 
     def _reference_at(self, table: torch.Tensor) -> torch.Tensor:
@@ -473,15 +475,21 @@ class LeggedEnv:
         contact = torch.any(self.body_contact[:, self.termination_index] > 0, dim=1)
         roll, pitch = terms.roll_pitch(f.base_quat_w)
         tilted = (torch.abs(roll) > self.cfg.max_tilt) | (torch.abs(pitch) > self.cfg.max_tilt)
-        nonfinite = ~(torch.isfinite(self.joint_q).all(dim=1) & torch.isfinite(self.joint_qd).all(dim=1))
+        # A world whose state is non-finite or whose joints spin past any physical speed has blown up: it is
+        # reset, earns no reward for this step, and is counted (Sim/nonfinite_resets).
+        finite = torch.isfinite(self.joint_q).all(dim=1) & torch.isfinite(self.joint_qd).all(dim=1)
+        nonfinite = ~finite | (torch.nan_to_num(self.joint_qd, nan=0.0).abs().amax(dim=1) > self.cfg.blowup_speed)
+        self.blown_up = nonfinite
         self.nonfinite_count += nonfinite.sum()
         self.time_out_buf = self.episode_length_buf >= self.max_episode_length
         self.reset_buf = contact | tilted | nonfinite | self.time_out_buf
 
     def _compute_rewards(self) -> None:
         self.rew_buf.zero_()
+        valid = (~self.blown_up).float()
         for name, weight in self.reward_weights.items():
-            value = torch.nan_to_num(terms.REWARD_TERMS[name](self.frame), nan=0.0, posinf=0.0, neginf=0.0) * weight
+            value = torch.nan_to_num(terms.REWARD_TERMS[name](self.frame), nan=0.0, posinf=0.0, neginf=0.0)
+            value = value * (weight * valid)
             self.rew_buf += value
             self.episode_sums[name] += value
 
@@ -581,8 +589,9 @@ class LeggedEnv:
         stats = {f"Episode_Reward/{n}": self._finished[n] / count for n in self._finished}
         stats["Episode/length"] = self._finished_length / count
         stats["Episode/finished"] = self._finished_count.clone()
-        total = self._prior_abs + self._policy_abs
-        stats["Prior/share_of_torque"] = self._prior_abs / torch.clamp(total, min=1e-9)
+        if self.mode is ActionMode.DECAP_TORQUE:
+            total = self._prior_abs + self._policy_abs
+            stats["Prior/share_of_torque"] = self._prior_abs / torch.clamp(total, min=1e-9)
         stats["Sim/nonfinite_resets"] = self.nonfinite_count.clone()
         if self._tracking_steps:
             stats["Imitation/joint_rmse"] = torch.sqrt(self._tracking_sq / self._tracking_steps)

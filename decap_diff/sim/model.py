@@ -36,7 +36,10 @@ class SimCfg:
         constraints_per_world: Constraint-row capacity per world (``njmax``, also per world).
         iterations: Solver iterations.
         ls_iterations: Line-search iterations.
-        graph: Capture the physics substeps in a CUDA graph (ignored on CPU).
+        graph: Capture the physics substeps in a graph and replay it (CUDA graphs; Warp CPU graphs on the CPU).
+        min_armature: Lower bound on every actuated joint's armature [kg·m²]. A numerical floor, not a figure of
+            the robot: MuJoCo at dt 0.005 blows up under random torques on the zero-armature ``go1_decap`` (light
+            calves), where PhysX (the original's simulator) did not; 0 keeps the spec's values.
     """
 
     device: str = ""
@@ -49,6 +52,7 @@ class SimCfg:
     iterations: int = 10
     ls_iterations: int = 10
     graph: bool = True
+    min_armature: float = 0.0
 
     @property
     def control_dt(self) -> float:
@@ -167,6 +171,8 @@ def build_model(spec: RobotSpec, cfg: SimCfg, terrain=None, requires_grad: bool 
     robot = _template_builder(spec, cfg)
     layout = _check_layout(spec, robot)
     robot.joint_q[:] = initial_joint_q(spec).tolist()
+    if cfg.min_armature > 0:
+        robot.joint_armature[FREE_DOFS:] = [max(a, cfg.min_armature) for a in robot.joint_armature[FREE_DOFS:]]
 
     builder = newton.ModelBuilder()
     newton.solvers.SolverMuJoCo.register_custom_attributes(builder)

@@ -9,3 +9,7 @@ env:
     lin_vel_y: [-0.5, 0.5]
     ang_vel_z: [-0.5, 0.5]
     resample_s: 10.0
+sim:
+  # Numerical floor, not a robot figure: with the description's zero armature MuJoCo (dt 0.005) blew up 165 times in
+  # 32 worlds x 300 steps of random torque actions (std 1); 0.005 kg·m² gave none, even at std 3 (CPU, Dec 2026).
+  min_armature: 0.005

@@ -1,0 +1,63 @@
+"""Trainer glue of the learnable schedule: its gradient from short differentiable rollouts of the training state.
+
+Every few PPO iterations the :class:`ScheduleUpdater` samples a few worlds of the training environment (their
+joint state, their reference q̂ at their episode step, and the current torque policy's action, held over the
+horizon), rolls them out through ``decap_diff.sim.diff`` (Featherstone under ``wp.Tape``, dt 0.5 ms, 50-100 ms),
+and hands dL/dw, the gradient of the joint-tracking error with respect to the prior weight, to
+:meth:`LearnableSchedule.update_from_gradient`. ``priors`` never imports ``sim``: the gradient crosses here.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from decap_diff.conf.schema import LearnableUpdateCfg
+
+
+class ScheduleUpdater:
+    """Computes dL/dw on the training state and updates a learnable schedule.
+
+    Args:
+        env: The torque-stage ``LeggedEnv`` (decap_torque mode, with a reference).
+        cfg: Worlds, horizon and time step of the differentiable rollout.
+        seed: Seed of the world sampling.
+    """
+
+    def __init__(self, env, cfg: LearnableUpdateCfg, seed: int = 0) -> None:
+        from decap_diff.sim.diff import DiffCfg, DiffRollout
+
+        self.env = env
+        self.cfg = cfg
+        group_count = env.schedule.group_count
+        steps = max(1, int(round(cfg.horizon_s / cfg.dt)))
+        control_substeps = max(1, int(round(env.sim_cfg.control_dt / cfg.dt)))
+        self.rollout = DiffRollout(
+            env.spec,
+            DiffCfg(device=str(env.model.device), world_count=cfg.worlds, dt=cfg.dt, steps=steps,
+                    control_substeps=control_substeps),
+            joint_group=env.joint_groups(group_count) if group_count > 1 else None,
+        )
+        self.generator = torch.Generator(device="cpu").manual_seed(seed)
+
+    def update(self, actor, schedule) -> dict[str, float]:
+        """One schedule update from the current policy; returns scalars for TensorBoard."""
+        env = self.env
+        t0 = time.perf_counter()
+        worlds = torch.randperm(env.num_envs, generator=self.generator)[: self.cfg.worlds].to(env.torch_device)
+        with torch.inference_mode():
+            action = actor(env.get_observations())[worlds]
+            tau = torch.clamp(action, -env.cfg.action_clip, env.cfg.action_clip) * env.cfg.torque_action_scale
+            q_ref = env._reference_at(env.ref_q)[worlds]
+            joint_q, joint_qd = env.joint_q[worlds], env.joint_qd[worlds]
+        weight = schedule.weight(env.global_step)
+        weights = weight.detach().cpu().numpy() if isinstance(weight, torch.Tensor) else np.array([weight])
+        loss, grads = self.rollout.loss_and_grad(joint_q, joint_qd, q_ref, tau, weights, wrt=("weight",))
+        schedule.update_from_gradient(env.global_step, grads["weight"] if weights.size > 1 else
+                                      float(grads["weight"][0]))
+        out = {"Learnable/loss": loss, "Learnable/update_s": time.perf_counter() - t0}
+        for g, value in enumerate(np.atleast_1d(grads["weight"])):
+            out[f"Learnable/dL_dw_g{g}"] = float(value)
+        return out
