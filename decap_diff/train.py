@@ -286,6 +286,8 @@ def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
         git_commit=git_commit(),
     )
     path = save_bundle(bundle, run_dir / "policy.pt")
+    for noisy in ("onnxscript", "onnx_ir", "torch.onnx"):  # INFO chatter of the exporter under Hydra's logging
+        logging.getLogger(noisy).setLevel(logging.WARNING)
     for name in networks:
         try:
             export_onnx(bundle, name, run_dir / f"policy_{name}.onnx")

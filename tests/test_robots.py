@@ -11,7 +11,9 @@ from decap_diff.robots import generate, get_spec, robot_names
 from decap_diff.robots.spec import Inertial, SpecError, link_poses, whole_body_com
 
 ROBOTS = robot_names()
-EXPECTED_MASS = {"go1": 13.0994, "go1_decap": 11.3089}  # robots.md §3.1: 13.0994 / 11.31 (both without the 1 g IMU)
+# Published totals (robots.md §3.1: 13.0994 / 11.31 kg, both without the 1 g IMU); robots without one are checked
+# for Newton/Drake agreement with their spec only.
+EXPECTED_MASS = {"go1": 13.0994, "go1_decap": 11.3089}
 
 
 def _random_poses(spec, count: int, seed: int = 0) -> list[np.ndarray]:
@@ -43,7 +45,9 @@ def test_newton_loads_spec_figures(twins):
     spec, model, layout, _, _ = twins
     assert layout.body_count == len(spec.links)
     assert model.joint_dof_count == 6 + spec.dof_count
-    assert model.body_mass.numpy().sum() == pytest.approx(EXPECTED_MASS[spec.name], abs=1e-4)
+    assert model.body_mass.numpy().sum() == pytest.approx(spec.total_mass, rel=1e-6)
+    if spec.name in EXPECTED_MASS:
+        assert spec.total_mass == pytest.approx(EXPECTED_MASS[spec.name], abs=1e-4)
     dofs = slice(6, None)
     joints = spec.actuated_joints
     np.testing.assert_allclose(model.joint_effort_limit.numpy()[dofs], [j.effort for j in joints], rtol=1e-6)
@@ -60,7 +64,7 @@ def test_drake_loads_spec_figures(twins):
     context = plant.CreateDefaultContext()
     assert plant.num_actuators() == spec.dof_count
     assert plant.num_velocities() == 6 + spec.dof_count
-    assert plant.CalcTotalMass(context) == pytest.approx(EXPECTED_MASS[spec.name], abs=1e-4)
+    assert plant.CalcTotalMass(context) == pytest.approx(spec.total_mass, rel=1e-9)
     for joint, index in zip(spec.actuated_joints, twin.actuator_index, strict=True):
         actuator = plant.get_joint_actuator(plant.GetJointActuatorIndices()[index])
         assert actuator.joint().name() == joint.name

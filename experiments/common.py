@@ -1,0 +1,82 @@
+"""Shared machinery of the experiment runners: resumable training runs and their summaries.
+
+Each run is one ``python -m decap_diff.train`` subprocess in its own directory under the experiment's
+``runs/``; a run whose ``summary.json`` records a finished torque stage is skipped, so an experiment can be
+spread over several separate GPU sessions. ``--tiny`` shrinks every run to a CPU smoke test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+TINY = ["sim.world_count=2", "train.iterations=2", "train.collect.steps=10", "train.eval_steps=5",
+        "train.ppo.num_steps_per_env=4", "train.learnable.worlds=2", "train.learnable.interval=1"]
+
+
+def parser(description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--out", default="", help="experiment directory (default: next to run.py)")
+    p.add_argument("--robot", default="go1_decap")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--tiny", action="store_true", help="CPU smoke test: 2 worlds, 2 iterations per stage")
+    p.add_argument("extra", nargs="*", help="extra Hydra overrides for every run")
+    return p
+
+
+def finished(run_dir: Path) -> dict | None:
+    """The run's summary if its torque stage finished, else None."""
+    path = run_dir / "summary.json"
+    if not path.exists():
+        return None
+    summary = json.loads(path.read_text())
+    return summary if "torque" in summary.get("stages", {}) else None
+
+
+def train(run_dir: Path, overrides: list[str], tiny: bool) -> dict:
+    """Run (or resume, or skip) one training run; returns its summary."""
+    done = finished(run_dir)
+    if done is not None:
+        print(f"skip {run_dir} (finished)", flush=True)
+        return done
+    cmd = [sys.executable, "-m", "decap_diff.train", *overrides, *(TINY if tiny else []),
+           f"hydra.run.dir={run_dir}"]
+    if (run_dir / "summary.json").exists() or (run_dir / "position").exists():
+        cmd.append("resume=true")
+    print("run:", " ".join(cmd[2:]), flush=True)
+    subprocess.run(cmd, check=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    summary = finished(run_dir)
+    if summary is None:
+        raise RuntimeError(f"{run_dir}: training ended without a torque-stage summary")
+    return summary
+
+
+def torque_row(summary: dict) -> dict:
+    """The torque-stage figures every experiment tabulates."""
+    torque = summary["stages"]["torque"]
+    stats = torque.get("final_stats", {})
+    evaluation = torque.get("eval_without_prior", {})
+    return {
+        "mean_reward": torque.get("mean_reward"),
+        "imitation_joint_reward": stats.get("Episode_Reward/imitation_joint_pos_exp"),
+        "joint_rmse": torque.get("imitation_joint_rmse"),
+        "final_prior_weight": torque.get("final_prior_weight"),
+        "eval_falls_per_world": evaluation.get("falls_per_world"),
+        "eval_joint_rmse": evaluation.get("joint_rmse"),
+        "torque_wall_s": torque.get("wall_s"),
+        "device": summary.get("device"),
+    }
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    keys = list(dict.fromkeys(k for row in rows for k in row))
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(rows)

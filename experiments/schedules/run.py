@@ -1,0 +1,76 @@
+"""Schedule ablation (issue 5): exponential vs adaptive vs learnable vs none, same budget, Go1.
+
+    python experiments/schedules/run.py [--robot go1_decap] [--seeds 3] [--tiny] [extra overrides]
+
+Every (schedule, seed) run shares one position stage and one imitation data set (trained once, in
+``runs/shared``), so the torque stages differ only in the prior schedule. Writes ``results/schedules.csv`` (one
+row per run: reward, imitation reward, joint RMSE, final w, the first iteration with w < 0.05, and the prior-free
+evaluation) and ``results/schedules.png``.
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from common import parser, torque_row, train, write_csv  # noqa: E402
+
+SCHEDULES = ("exponential", "adaptive", "learnable", "none")
+
+
+def first_below(run_dir: Path, threshold: float = 0.05) -> int | None:
+    """First torque-stage iteration whose logged prior weight is below ``threshold``."""
+    from tb_curves import read_scalars
+
+    rows = read_scalars(run_dir).get("torque", {})
+    for it in sorted(rows):
+        if rows[it].get("Prior/weight", 1.0) < threshold:
+            return it
+    return None
+
+
+def main() -> int:
+    args = parser(__doc__.split("\n")[0]).parse_args()
+    out = Path(args.out) if args.out else Path(__file__).parent
+    common = [f"robot={args.robot}", *args.extra]
+    shared = out / "runs" / "shared"
+    train(shared, [*common, "prior=exponential"], args.tiny)
+    rows = []
+    for schedule in SCHEDULES:
+        for seed in range(args.seeds):
+            run_dir = out / "runs" / f"{schedule}_s{seed}"
+            summary = train(run_dir, [*common, "stage=torque", f"prior={schedule}", f"train.seed={seed}",
+                                      f"imitation={shared / 'imitation.npz'}",
+                                      f"position_policy={shared / 'position' / 'checkpoint.pt'}"], args.tiny)
+            rows.append({"schedule": schedule, "seed": seed, **torque_row(summary),
+                         "first_iteration_w_below_0.05": first_below(run_dir)})
+    write_csv(out / "results" / "schedules.csv", rows)
+    plot(out / "results" / "schedules.csv", out / "results" / "schedules.png")
+    print(f"wrote {out / 'results'}")
+    return 0
+
+
+def plot(csv_path: Path, png_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(open(csv_path)))
+    metrics = ("joint_rmse", "imitation_joint_reward", "eval_joint_rmse", "eval_falls_per_world")
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4 * len(metrics), 3.4))
+    for ax, metric in zip(axes, metrics, strict=True):
+        for i, schedule in enumerate(SCHEDULES):
+            values = [float(r[metric]) for r in rows if r["schedule"] == schedule and r[metric] not in ("", "None")]
+            ax.scatter([i] * len(values), values)
+        ax.set_xticks(range(len(SCHEDULES)), SCHEDULES)
+        ax.set_title(metric)
+    fig.tight_layout()
+    fig.savefig(png_path, dpi=110)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
