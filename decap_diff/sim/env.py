@@ -250,6 +250,17 @@ class LeggedEnv:
         self.termination_index = torch.as_tensor(layout.bodies(spec.termination_links), device=dev, dtype=torch.long)
         self.penalised_index = torch.as_tensor(layout.bodies(spec.penalised_links), device=dev, dtype=torch.long)
 
+        # Constants live on the device from the start: a torch.tensor(...) built inside the step would be a
+        # host-to-device copy, which waits for the queued GPU work every step.
+        self._gravity_w = t([0.0, 0.0, -1.0]).expand(W, 3)
+        c = self.cfg.commands
+        self._command_low = t([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_z[0]])
+        self._command_high = t([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_z[1]])
+        self._obs_scale = {
+            name: t(term.scale) if isinstance(term.scale, tuple) else float(term.scale)
+            for name, term in terms.OBS_TERMS.items()
+        }
+
         self.actions = torch.zeros(W, J, device=dev)
         self.last_actions = torch.zeros(W, J, device=dev)
         self.last_joint_vel = torch.zeros(W, J, device=dev)
@@ -341,16 +352,25 @@ class LeggedEnv:
         torch.mul(a, self.cfg.torque_action_scale, out=self.tau_ff)
         if self.mode is ActionMode.DECAP_TORQUE:
             self.q_target.copy_(self._reference_at(self.ref_q))
-            self.pd_weight.copy_(self._prior_weight_per_joint())
+            self._write_prior_weight()
         else:
             self.pd_weight.zero_()
 
-    def _prior_weight_per_joint(self) -> torch.Tensor:
+    def _write_prior_weight(self) -> None:
+        """w(t) of the schedule at the global step into the per-joint weight the substeps read.
+
+        Only fills with host scalars (no host-to-device copy, which would wait for the queued GPU work).
+        """
         w = self.schedule.weight(self.global_step)
         if isinstance(w, torch.Tensor) and w.numel() > 1:
-            groups = torch.as_tensor(self.joint_groups(w.numel()), device=self.torch_device)
-            return w.to(self.torch_device, torch.float32)[groups]
-        return torch.full((self.num_actions,), float(w), device=self.torch_device)
+            if getattr(self, "_group_index", None) is None or len(self._group_index) != w.numel():
+                groups = self.joint_groups(w.numel())
+                self._group_index = [torch.as_tensor(np.flatnonzero(groups == g), device=self.torch_device)
+                                     for g in range(w.numel())]
+            for index, value in zip(self._group_index, w.tolist(), strict=True):
+                self.pd_weight.index_fill_(0, index, float(value))
+        else:
+            self.pd_weight.fill_(float(w))
 
     def joint_groups(self, group_count: int) -> np.ndarray:
         """Joint -> schedule group: joints grouped by their position within each leg (e.g. hip/thigh/calf)."""
@@ -434,7 +454,7 @@ class LeggedEnv:
         """Derive every quantity the terms read from the state views (once per step)."""
         q, qd = self.joint_q, self.joint_qd
         quat = q[:, 3:7]
-        gravity = torch.tensor([0.0, 0.0, -1.0], device=self.torch_device).expand(self.num_envs, 3)
+        gravity = self._gravity_w
         base_pos = q[:, :3]
         joint_pos = q[:, FREE_COORDS:]
         joint_vel = qd[:, FREE_DOFS:]
@@ -543,9 +563,8 @@ class LeggedEnv:
         if self.reference is not None:
             self.commands.copy_(self._reference_at(self.ref_commands))
             return
-        c, W, g = self.cfg.commands, self.num_envs, self.generator
-        lo = torch.tensor([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_z[0]], device=self.torch_device)
-        hi = torch.tensor([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_z[1]], device=self.torch_device)
+        W, g = self.num_envs, self.generator
+        lo, hi = self._command_low, self._command_high
         draw = lo + (hi - lo) * torch.rand(W, 3, device=self.torch_device, generator=g)
         self.commands.copy_(torch.where(mask[:, None], draw, self.commands))
 
@@ -556,12 +575,7 @@ class LeggedEnv:
         self.obs_critic = self._observation(self.cfg.critic_obs)
 
     def _observation(self, names: list[str]) -> torch.Tensor:
-        parts = []
-        for name in names:
-            term = terms.OBS_TERMS[name]
-            value = term.fn(self.frame)
-            scale = term.scale
-            parts.append(value * (torch.tensor(scale, device=self.torch_device) if isinstance(scale, tuple) else scale))
+        parts = [terms.OBS_TERMS[name].fn(self.frame) * self._obs_scale[name] for name in names]
         return torch.clamp(torch.cat(parts, dim=1), -self.cfg.obs_clip, self.cfg.obs_clip)
 
     def set_commands(self, commands: torch.Tensor) -> None:
