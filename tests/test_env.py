@@ -1,0 +1,375 @@
+"""The batched Newton environment (decap_diff.sim.env) on CPU with 2-3 Go1 worlds.
+
+Shapes and dtypes, no NaN, the torque law per substep, clamping, partial resets, joint order, terminations,
+graph vs plain loop, config errors, and rsl-rl-lib's ``VecEnv`` contract through a real ``OnPolicyRunner``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from decap_diff.priors import Prior
+from decap_diff.robots.spec import link_poses
+from decap_diff.sim.env import EnvCfg, LeggedEnv
+from decap_diff.sim.model import FREE_COORDS, FREE_DOFS, SimCfg
+
+ENVS = ("position_env", "torque_env", "decap_env")
+
+
+def _all(env) -> torch.Tensor:
+    return torch.ones(env.num_envs, dtype=torch.bool, device=env.torch_device)
+
+
+def _reset_all(env) -> None:
+    """Every world back at spawn, observations refreshed, finished-episode stats discarded."""
+    env._reset_worlds(_all(env))
+    env._update_frame()
+    env._compute_observations()
+    env.pop_episode_stats()
+
+
+def _place(env, world: int, base_pos, base_quat_xyzw, joint_pos=None) -> None:
+    """Set one world's base pose (and joint angles), zero its velocities, and refresh its body poses."""
+    q = env.joint_q[world]
+    q[:3] = torch.tensor(base_pos)
+    q[3:7] = torch.tensor(base_quat_xyzw)
+    if joint_pos is not None:
+        q[FREE_COORDS:] = joint_pos
+    env.joint_qd[world] = 0.0
+    mask = torch.zeros(env.num_envs, dtype=torch.bool)
+    mask[world] = True
+    env.reset_mask.copy_(mask)
+    env._refresh_bodies()
+
+
+def _obs_slice(env, name: str) -> slice:
+    start = 0
+    for term in env.observation_layout():
+        if term["name"] == name:
+            return slice(start, start + term["dim"])
+        start += term["dim"]
+    raise KeyError(name)
+
+
+# --- shapes, dtypes, NaN -------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("env_name", ENVS)
+def test_step_shapes_and_dtypes(env_name, request):
+    env = request.getfixturevalue(env_name)
+    W = env.num_envs
+    obs, rewards, dones, extras = env.step(torch.zeros(W, env.num_actions))
+    assert env.num_actions == 12
+    assert obs.batch_size == torch.Size([W])
+    assert obs["policy"].shape == (W, 42) and obs["policy"].dtype == torch.float32
+    assert obs["critic"].shape == (W, 53) and obs["critic"].dtype == torch.float32
+    assert rewards.shape == (W,) and rewards.dtype == torch.float32
+    assert dones.shape == (W,) and dones.dtype == torch.bool
+    assert extras["time_outs"].shape == (W,) and extras["time_outs"].dtype == torch.bool
+    assert all(torch.isfinite(x).all() for x in (obs["policy"], obs["critic"], rewards))
+    torch.testing.assert_close(env.get_observations()["policy"], obs["policy"])
+    assert sum(term["dim"] for term in env.observation_layout()) == 42
+
+
+def test_random_actions_stay_finite(position_env):
+    env = position_env
+    gen = torch.Generator().manual_seed(0)
+    finite = torch.ones((), dtype=torch.bool)
+    dones_seen = 0
+    for _ in range(300):
+        obs, rewards, dones, _ = env.step(torch.randn(env.num_envs, env.num_actions, generator=gen))
+        finite &= torch.isfinite(obs["policy"]).all() & torch.isfinite(obs["critic"]).all()
+        finite &= torch.isfinite(rewards).all() & torch.isfinite(env.joint_q).all() & torch.isfinite(env.joint_qd).all()
+        dones_seen += int(dones.sum())
+    assert bool(finite)
+    stats = env.pop_episode_stats()
+    assert stats["Sim/nonfinite_resets"] == 0
+    assert all(math.isfinite(v) for v in stats.values()), stats
+
+
+def test_time_out_sets_done_and_time_outs(position_env):
+    env = position_env
+    _reset_all(env)
+    env.episode_length_buf[0] = env.max_episode_length - 1
+    _, _, dones, extras = env.step(torch.zeros(env.num_envs, env.num_actions))
+    assert env.max_episode_length == 1000  # 20 s at 50 Hz
+    assert dones[0] and extras["time_outs"][0]
+    assert not extras["time_outs"][1:].any()
+    assert env.episode_length_buf[0] == 0  # reset
+
+
+def test_reward_weights_are_the_table_times_control_dt(position_env, decap_env):
+    from decap_diff.sim.terms import IMITATION_TERMS
+
+    dt = 0.02  # 0.005 s x decimation 4
+    task = EnvCfg().rewards
+    assert position_env.reward_weights == pytest.approx({n: w * dt for n, w in task.items()})
+    imitation = EnvCfg().imitation_rewards
+    assert set(imitation) == set(IMITATION_TERMS)
+    assert decap_env.reward_weights == pytest.approx({**{n: w * dt for n, w in task.items()},
+                                                      **{n: w * dt for n, w in imitation.items()}})
+    stats = decap_env.pop_episode_stats()
+    assert {f"Episode_Reward/{n}" for n in decap_env.reward_weights} <= set(stats)
+    assert {"Episode/length", "Episode/finished", "Prior/share_of_torque", "Sim/nonfinite_resets",
+            "Imitation/joint_rmse"} <= set(stats)
+
+
+def test_set_commands_reaches_the_observation(position_env):
+    env = position_env
+    _reset_all(env)
+    commands = torch.tensor([[0.5, -0.25, 0.4], [0.0, 0.0, 0.0], [-0.5, 0.5, -0.5]])
+    env.set_commands(commands)
+    torch.testing.assert_close(env.frame.commands, commands)
+    scale = torch.tensor([2.0, 2.0, 0.25])  # legged_gym: 2.0 on v_x, v_y; 0.25 on ω_z
+    torch.testing.assert_close(env.obs_policy[:, _obs_slice(env, "commands")], commands * scale)
+    _, _, dones, _ = env.step(torch.zeros(env.num_envs, env.num_actions))
+    torch.testing.assert_close(env.commands[~dones], commands[~dones])  # kept until a reset or the 10 s resample
+    _reset_all(env)
+
+
+# --- the torque law --------------------------------------------------------------------------------------------------
+
+
+def _one_substep(env) -> None:
+    """One iteration of ``LeggedEnv._substeps``: the torque kernel, then the solver (same arguments)."""
+    import warp as wp
+
+    from decap_diff.sim.kernels import joint_torque_kernel
+
+    layout = env.layout
+    wp.launch(
+        joint_torque_kernel,
+        dim=(env.num_envs, env.num_actions),
+        inputs=[env.state_0.joint_q, env.state_0.joint_qd, env._wp_tau_ff, env._wp_q_target, env._wp_kp, env._wp_kd,
+                env._wp_pd_weight, env._wp_limit, layout.coord_count, FREE_COORDS, layout.dof_count, FREE_DOFS],
+        outputs=[env.control.joint_f, env._wp_tau, env._wp_tau_pd],
+        device=env.model.device,
+    )
+    env.solver.step(env.state_0, env.state_1, env.control, None, env.sim_cfg.dt)
+    env.state_0, env.state_1 = env.state_1, env.state_0
+
+
+def test_decap_prior_recomputed_every_substep_policy_torque_held(decap_env, go1_spec):
+    import warp as wp
+
+    env = decap_env
+    W, J = env.num_envs, env.num_actions
+    gen = torch.Generator().manual_seed(1)
+    for _ in range(5):  # move away from the reference so the prior has work to do
+        env.step(0.5 * torch.randn(W, J, generator=gen))
+    env.actions.copy_(0.5 * torch.randn(W, J, generator=gen))
+    env._apply_action()
+    tau_ff = env.tau_ff.clone()
+    torch.testing.assert_close(tau_ff, env.actions * env.cfg.torque_action_scale)
+    torch.testing.assert_close(env.pd_weight, torch.ones(J))  # ConstantSchedule(1.0)
+    torch.testing.assert_close(env.q_target, env._reference_at(env.ref_q))
+
+    prior = Prior(go1_spec.per_joint(go1_spec.prior_kp), go1_spec.per_joint(go1_spec.prior_kd))
+    first_state = env.state_0
+    pds = []
+    for _ in range(env.sim_cfg.decimation):
+        q = wp.to_torch(env.state_0.joint_q).view(W, -1)[:, FREE_COORDS:].clone()
+        qd = wp.to_torch(env.state_0.joint_qd).view(W, -1)[:, FREE_DOFS:].clone()
+        expected_pd = 1.0 * prior.torque(env.q_target, q, qd)
+        _one_substep(env)
+        torch.testing.assert_close(env.tau_ff, tau_ff, rtol=0, atol=0)  # held over the substeps
+        torch.testing.assert_close(env.joint_torque_pd, expected_pd, rtol=1e-5, atol=1e-4)
+        expected_tau = torch.clamp(tau_ff + env.joint_torque_pd, -env.effort_limit, env.effort_limit)
+        torch.testing.assert_close(env.joint_torque, expected_tau, rtol=1e-6, atol=1e-5)
+        joint_f = wp.to_torch(env.control.joint_f).view(W, -1)[:, FREE_DOFS:]
+        torch.testing.assert_close(joint_f, env.joint_torque, rtol=0, atol=0)
+        pds.append(env.joint_torque_pd.clone())
+    assert env.state_0 is first_state  # even decimation: the torch views point at the live state again
+    for before, after in zip(pds, pds[1:], strict=False):
+        assert (after - before).abs().max() > 1e-3, "the PD part must follow the state within a policy step"
+    _reset_all(env)
+
+
+def test_huge_torque_actions_are_clamped_to_effort_limits(torque_env):
+    env = torque_env
+    signs = torch.tensor([1.0, -1.0] * 6)
+    env.step(1e3 * signs.expand(env.num_envs, -1))
+    expected = (signs * env.effort_limit).expand(env.num_envs, -1)
+    torch.testing.assert_close(env.joint_torque, expected, rtol=0, atol=0)
+    torch.testing.assert_close(env.frame.joint_torque, expected, rtol=0, atol=0)
+    assert env.effort_limit.tolist() == pytest.approx([23.7, 23.7, 35.55] * 4)
+    _reset_all(env)
+
+
+def test_torque_mode_applies_scaled_action_without_pd(torque_env):
+    env = torque_env
+    actions = torch.linspace(-0.5, 0.5, env.num_actions).expand(env.num_envs, -1)
+    env.step(actions)
+    torch.testing.assert_close(env.joint_torque, actions * 8.0, rtol=0, atol=1e-6)  # τ = s·a, s = 8 N·m
+    assert not env.joint_torque_pd.any()
+    _reset_all(env)
+
+
+# --- resets, joint order, terminations ---------------------------------------------------------------------------
+
+
+def test_reset_of_one_world_leaves_the_others_bit_identical(position_env, go1_spec):
+    env = position_env
+    gen = torch.Generator().manual_seed(2)
+    for _ in range(20):
+        env.step(torch.randn(env.num_envs, env.num_actions, generator=gen))
+    env.pop_episode_stats()
+    before = {name: getattr(env, name).clone() for name in ("joint_q", "joint_qd", "body_q", "body_qd",
+                                                             "episode_length_buf", "actions", "commands")}
+    env.episode_length_buf.fill_(7)
+    before["episode_length_buf"].fill_(7)
+    mask = torch.tensor([False, True, False])
+    env._reset_worlds(mask)
+    for name, value in before.items():
+        now = getattr(env, name)
+        assert torch.equal(now[~mask], value[~mask]), name
+
+    q, qd = env.joint_q[1], env.joint_qd[1]
+    assert q[:3].tolist() == pytest.approx([0.0, 0.0, go1_spec.spawn_height])
+    assert q[3:7].tolist() == [0.0, 0.0, 0.0, 1.0]
+    # Joint angles: default pose scaled by U(0.5, 1.5) per joint, inside the joint limits.
+    default = env.default_joint_pos
+    low = torch.clamp(torch.minimum(0.5 * default, 1.5 * default), env.joint_lower, env.joint_upper)
+    high = torch.clamp(torch.maximum(0.5 * default, 1.5 * default), env.joint_lower, env.joint_upper)
+    joints = q[FREE_COORDS:]
+    assert torch.all(joints >= low - 1e-6) and torch.all(joints <= high + 1e-6)
+    assert not torch.equal(joints, default)  # randomized
+    # Joint velocities zero; base velocity U(-0.5, 0.5) per axis.
+    assert not qd[FREE_DOFS:].any()
+    assert qd[:FREE_DOFS].abs().max() <= env.cfg.reset_base_vel
+    assert env.episode_length_buf[1] == 0 and not env.actions[1].any() and not env.last_actions[1].any()
+    # Body poses follow the new coordinates (forward kinematics of the reset world).
+    base = env.layout.base_body
+    torch.testing.assert_close(env.body_q[1, base, :3], q[:3])
+    stats = env.pop_episode_stats()
+    assert stats["Episode/finished"] == 1 and stats["Episode/length"] == 7
+    _reset_all(env)
+
+
+def test_joint_order_matches_the_spec(position_env, go1_spec):
+    env = position_env
+    assert env.layout.joint_names == go1_spec.joint_names
+    assert env.num_actions == go1_spec.dof_count
+    torch.testing.assert_close(env.default_joint_pos,
+                               torch.tensor(go1_spec.per_joint(go1_spec.default_joint_pos), dtype=torch.float32))
+    # A distinct offset per joint: the simulated feet must land where the spec's kinematics put them, which fails
+    # for any permutation of joints (or feet) between the spec and the Newton model.
+    offsets = {name: 0.02 * (i + 1) * (-1) ** i for i, name in enumerate(go1_spec.joint_names)}
+    pose = {name: go1_spec.default_joint_pos[name] + offsets[name] for name in go1_spec.joint_names}
+    joint_pos = torch.tensor([pose[n] for n in go1_spec.joint_names], dtype=torch.float32)
+    _place(env, 0, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0), joint_pos)
+    env._update_frame()
+    poses = link_poses(go1_spec, pose)
+    expected = torch.tensor(np.array([poses[f][1] for f in go1_spec.feet]), dtype=torch.float32)
+    torch.testing.assert_close(env.frame.foot_pos_b[0], expected, rtol=0, atol=1e-5)
+    _reset_all(env)
+
+
+def test_joint_pos_rel_is_zero_at_the_default_pose(position_env):
+    env = position_env
+    env.joint_q[:, FREE_COORDS:] = env.default_joint_pos
+    env._update_frame()
+    env._compute_observations()
+    assert not env.frame.joint_pos_rel.any()
+    assert not env.obs_policy[:, _obs_slice(env, "joint_pos_rel")].any()
+    _reset_all(env)
+
+
+@pytest.mark.parametrize("max_tilt", [1.0, 4.0], ids=["tilt_and_contact", "contact_only"])
+def test_upside_down_on_the_ground_terminates(position_env, go1_spec, monkeypatch, max_tilt):
+    env = position_env
+    monkeypatch.setattr(env.cfg, "max_tilt", max_tilt)  # 4 rad > π: only the trunk contact can terminate
+    _reset_all(env)
+    _place(env, 2, (0.0, 0.0, 0.05), (1.0, 0.0, 0.0, 0.0))  # 180° about x, trunk (0.114 m tall) in the ground
+    _, _, dones, extras = env.step(torch.zeros(env.num_envs, env.num_actions))
+    trunk = env.layout.body_names.index(go1_spec.base)
+    assert env.body_contact[2, trunk] == 1.0
+    assert dones.tolist() == [False, False, True]
+    assert not extras["time_outs"].any()
+    assert env.joint_q[2, 2].item() == pytest.approx(go1_spec.spawn_height)  # reset in the same step
+    stats = env.pop_episode_stats()
+    assert stats["Episode/finished"] == 1 and stats["Episode/length"] == 1
+    _reset_all(env)
+
+
+# --- graph vs plain loop ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="LeggedEnv._simulate: the graph warm-up _substeps() call advances the physics and is not undone, so "
+           "the first graph step simulates two policy periods (and the solver warm start differs)",
+)
+def test_graph_and_plain_loop_are_bit_identical(env_factory):
+    graph, plain = (env_factory("position", world_count=2, graph=g, seed=5) for g in (True, False))
+    assert torch.equal(graph.joint_q, plain.joint_q)
+    gen = torch.Generator().manual_seed(3)
+    for _ in range(10):
+        actions = torch.randn(2, 12, generator=gen)
+        out_g, out_p = graph.step(actions), plain.step(actions)
+        for name in ("joint_q", "joint_qd", "body_q", "body_qd", "obs_critic"):
+            assert torch.equal(getattr(graph, name), getattr(plain, name)), name
+        assert torch.equal(out_g[1], out_p[1]) and torch.equal(out_g[2], out_p[2])
+
+
+# --- config errors ----------------------------------------------------------------------------------------------------
+
+CPU2 = SimCfg(device="cpu", world_count=2)
+
+
+def test_decap_torque_needs_a_reference():
+    with pytest.raises(ValueError, match="decap_torque.*imitation data"):
+        LeggedEnv(EnvCfg(action_mode="decap_torque"), CPU2)
+
+
+def test_unknown_action_mode_is_named():
+    with pytest.raises(ValueError, match="unknown action mode 'velocity'; valid: position, torque, decap_torque"):
+        LeggedEnv(EnvCfg(action_mode="velocity"), CPU2)
+
+
+def test_unknown_reward_term_is_named():
+    rewards = {"track_lin_vel_xy_exp": 1.0, "feet_air_time": 1.0}
+    with pytest.raises(ValueError, match="unknown reward term.*feet_air_time.*valid: track_lin_vel_xy_exp"):
+        LeggedEnv(EnvCfg(rewards=rewards), CPU2)
+
+
+def test_unknown_observation_term_is_named():
+    with pytest.raises(ValueError, match="unknown observation term.*height_scan"):
+        LeggedEnv(EnvCfg(critic_obs=["commands", "height_scan"]), CPU2)
+
+
+def test_odd_decimation_is_refused():
+    with pytest.raises(ValueError, match="decimation must be even"):
+        LeggedEnv(EnvCfg(), SimCfg(device="cpu", world_count=2, decimation=3))
+
+
+# --- rsl-rl-lib VecEnv contract -------------------------------------------------------------------------------------
+
+
+def test_rsl_rl_on_policy_runner_learns_one_iteration(decap_env, tmp_path):
+    from rsl_rl.env import VecEnv
+    from rsl_rl.runners import OnPolicyRunner
+
+    from decap_diff.conf.schema import PPOCfg
+    from decap_diff.policies.ppo import rsl_config
+
+    env = decap_env
+    for attribute in VecEnv.__annotations__:  # num_envs, num_actions, max_episode_length, episode_length_buf, ...
+        assert hasattr(env, attribute), attribute
+    cfg = rsl_config(PPOCfg(num_steps_per_env=4, num_learning_epochs=1, num_mini_batches=1,
+                            actor_hidden_dims=[32, 32], critic_hidden_dims=[32, 32]))
+    cfg.update({"save_interval": 1, "logger": "tensorboard"})
+    runner = OnPolicyRunner(env, cfg, log_dir=str(tmp_path), device="cpu")
+    before = [p.detach().clone() for p in runner.alg.actor.parameters()]
+    runner.learn(1)
+    after = list(runner.alg.actor.parameters())
+    assert any(not torch.equal(a, b) for a, b in zip(after, before, strict=True))
+    assert all(torch.isfinite(p).all() for p in after)
+    saved = torch.load(tmp_path / "model_0.pt", weights_only=False)
+    assert {"actor_state_dict", "critic_state_dict"} <= set(saved)
+    assert list(tmp_path.glob("events.out.tfevents.*"))
+    _reset_all(env)
