@@ -405,8 +405,10 @@ def _print_summary(summary: dict) -> None:
         parts = [f"{s.get('wall_s', 0):.0f} s"]
         if "fps" in s:
             parts.append(f"{s['fps'] / 1e3:.1f}k steps/s")
-        if "mean_reward" in s:
+        if s.get("mean_reward") is not None:
             parts.append(f"reward {s['mean_reward']:.3f}")
+        elif "mean_reward" in s:
+            parts.append("no episode finished")
         if s.get("imitation_joint_rmse") is not None:
             parts.append(f"joint RMSE {s['imitation_joint_rmse']:.3f} rad")
         if "final_prior_weight" in s:

@@ -14,20 +14,22 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
 from decap_diff.conf.schema import PPOCfg
+from decap_diff.distributed import SINGLE, DistInfo, state_digest
 
 log = logging.getLogger(__name__)
 
 CHECKPOINT_FORMAT = "decap_diff.ppo_checkpoint"
 
 
-def rsl_config(cfg: PPOCfg) -> dict:
-    """The rsl-rl-lib runner config of the paper's actor-critic: [512, 256, 128] ELU, Gaussian actions."""
+def rsl_config(cfg: PPOCfg, dist: DistInfo = SINGLE) -> dict:
+    """The rsl-rl-lib runner config of the paper's actor-critic: [512, 256, 128] ELU, Gaussian actions; under
+    torchrun its ``multi_gpu`` entry makes PPO average gradients (and the adaptive rate's KL) over the ranks."""
     return {
         "num_steps_per_env": cfg.num_steps_per_env,
         "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
@@ -58,12 +60,13 @@ def rsl_config(cfg: PPOCfg) -> dict:
             "activation": cfg.activation,
             "obs_normalization": False,
         },
-        "multi_gpu": None,
+        "multi_gpu": dist.multi_gpu_cfg(),
     }
 
 
-def build_ppo(env, cfg: PPOCfg, seed: int):
-    """rsl-rl-lib's PPO for ``env`` (networks seeded by ``seed``)."""
+def build_ppo(env, cfg: PPOCfg, seed: int, dist: DistInfo = SINGLE):
+    """rsl-rl-lib's PPO for ``env``: networks and the action sampling that follows seeded by ``seed`` (pass
+    ``train.seed + rank`` under torchrun); with several ranks, rank 0's networks are broadcast to all."""
     from rsl_rl.algorithms import PPO
 
     torch.manual_seed(seed)
@@ -73,10 +76,13 @@ def build_ppo(env, cfg: PPOCfg, seed: int):
     quiet = open(os.devnull, "w")  # rsl-rl prints the networks; keep the console for progress
     stdout, sys.stdout = sys.stdout, quiet
     try:
-        return PPO.construct_algorithm(env.get_observations(), env, rsl_config(cfg), str(env.torch_device))
+        alg = PPO.construct_algorithm(env.get_observations(), env, rsl_config(cfg, dist), str(env.torch_device))
     finally:
         sys.stdout = stdout
         quiet.close()
+    if dist.enabled:
+        alg.broadcast_parameters()
+    return alg
 
 
 def save_checkpoint(path: Path, alg, iteration: int, env, extra: dict | None = None) -> None:
@@ -108,14 +114,22 @@ def load_checkpoint(path: Path) -> dict:
 
 @dataclass
 class StageResult:
-    """What a finished PPO stage reports (for ``summary.json``)."""
+    """What a finished PPO stage reports (for ``summary.json``); ``param_digests`` holds the
+    :func:`~decap_diff.distributed.state_digest` of the final actor and critic per rank, equal when
+    ``params_in_sync``."""
 
     iterations: int
     wall_s: float
     fps: float
-    mean_reward: float
-    mean_episode_length: float
+    mean_reward: float | None  # mean over the last 10 iterations in which episodes finished; None if none did
+    mean_episode_length: float | None
     last_stats: dict
+    param_digests: list[str] = field(default_factory=list)
+    params_in_sync: bool = True
+
+
+def _mean(values: list[float]) -> float | None:
+    return float(sum(values) / len(values)) if values else None
 
 
 def _format_eta(seconds: float) -> str:
@@ -128,7 +142,7 @@ def _format_eta(seconds: float) -> str:
 
 def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, start_iteration: int = 0,
                 save_interval: int = 50, log_interval: int = 10,
-                between_iterations: Callable[[int, dict], dict] | None = None) -> StageResult:
+                between_iterations: Callable[[int, dict], dict] | None = None, dist: DistInfo = SINGLE) -> StageResult:
     """Run PPO for ``iterations`` iterations, logging to ``writer`` and checkpointing into ``out_dir``.
 
     Args:
@@ -143,8 +157,11 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
         log_interval: Iterations between progress lines.
         between_iterations: Called after each update with (iteration, stats); returns extra scalars to log
             (schedule feedback hooks live there).
+        dist: This process's place in a torchrun job: the statistics are the job's (reduced over the ranks), the
+            FPS the whole job's, and only rank 0 writes checkpoints and prints.
     """
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if dist.is_main:
+        out_dir.mkdir(parents=True, exist_ok=True)
     steps = alg.storage.num_transitions_per_env
     obs = env.get_observations()
     alg.train_mode()
@@ -163,10 +180,10 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
         t1 = time.time()
         losses = alg.update()
         t2 = time.time()
-        stats = env.pop_episode_stats()
+        stats = dist.reduce_stats(env.pop_episode_stats())
         if between_iterations is not None:
             stats.update(between_iterations(it, stats))
-        fps = steps * env.num_envs / max(t2 - t0, 1e-9)
+        fps = steps * env.num_envs * dist.world_size / max(t2 - t0, 1e-9)
         fps_sum, fps_count = fps_sum + fps, fps_count + 1
         episode_reward = sum(v for k, v in stats.items() if k.startswith("Episode_Reward/"))
         if stats.get("Episode/finished", 0) > 0:
@@ -184,6 +201,8 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
             writer.add_scalar(f"{name}/Policy/action_std", float(alg.actor.output_std.detach().mean()), it)
             writer.add_scalar(f"{name}/Train/mean_episode_reward", episode_reward, it)
         done = it + 1
+        if not dist.is_main:
+            continue
         if done % save_interval == 0 or done == iterations:
             save_checkpoint(out_dir / "checkpoint.pt", alg, done, env)
         if done % log_interval == 0 or done == iterations or it == start_iteration:
@@ -194,12 +213,17 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
                 extra += f" | q rmse {stats['Imitation/joint_rmse']:.3f}"
             print(f"[{name}] it {done}/{iterations} | {fps / 1e3:.1f}k steps/s | reward {episode_reward:.3f} "
                   f"| ep len {stats.get('Episode/length', 0):.0f}{extra} | ETA {_format_eta(eta)}", flush=True)
+    digests = dist.gather_objects(state_digest(alg._raw_actor.state_dict(), alg._raw_critic.state_dict()))
+    if len(set(digests)) > 1 and dist.is_main:
+        log.warning("[%s] the ranks ended with different networks: %s", name, digests)
     window = slice(-10, None)
     return StageResult(
         iterations=iterations,
         wall_s=time.time() - stage_start,
         fps=fps_sum / max(fps_count, 1),
-        mean_reward=float(sum(rewards_window[window]) / max(len(rewards_window[window]), 1)),
-        mean_episode_length=float(sum(lengths_window[window]) / max(len(lengths_window[window]), 1)),
+        mean_reward=_mean(rewards_window[window]),
+        mean_episode_length=_mean(lengths_window[window]),
         last_stats=stats,
+        param_digests=digests,
+        params_in_sync=len(set(digests)) == 1,
     )
