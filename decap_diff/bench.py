@@ -85,6 +85,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     import torch
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_WARNING
 
     from decap_diff.priors import ExponentialSchedule
     from decap_diff.sim.env import EnvCfg, LeggedEnv

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -116,7 +117,10 @@ def load_imitation(path: str | Path, robot: str | None = None, joint_names: list
     if not path.exists():
         raise ImitationDataError(f"{path}: no such file")
     try:
-        with np.load(path, allow_pickle=False) as npz:
+        loaded = np.load(path, allow_pickle=False)
+        if not isinstance(loaded, np.lib.npyio.NpzFile):
+            raise ImitationDataError(f"{path}: not a readable imitation .npz (it holds a single array)")
+        with loaded as npz:
             missing = [k for k in (*ARRAYS, "meta") if k not in npz.files]
             if missing:
                 raise ImitationDataError(f"{path}: missing arrays {missing} (has {npz.files})")
@@ -124,7 +128,7 @@ def load_imitation(path: str | Path, robot: str | None = None, joint_names: list
             meta = json.loads(str(npz["meta"]))
     except ImitationDataError:
         raise
-    except (OSError, ValueError, json.JSONDecodeError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
         raise ImitationDataError(f"{path}: not a readable imitation .npz ({exc})") from exc
     return ImitationData(**arrays, meta=meta).validate(str(path), robot, joint_names, foot_names)
 

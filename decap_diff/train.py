@@ -19,6 +19,7 @@ import json
 import logging
 import os
 import subprocess
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -27,6 +28,7 @@ import numpy as np
 import torch
 
 from decap_diff.conf.schema import STAGES, Config
+from decap_diff.distributed import SINGLE, DistInfo
 
 log = logging.getLogger("decap_diff.train")
 
@@ -37,7 +39,8 @@ GPU_WORLDS, GPU_ITERATIONS = 4096, 1000
 
 @dataclass
 class Scale:
-    """The resolved size of a run (after machine defaults)."""
+    """The resolved size of a run (after machine defaults); under torchrun ``device`` and ``world_count`` are this
+    rank's (see :mod:`decap_diff.distributed`)."""
 
     device: str
     device_name: str
@@ -45,20 +48,19 @@ class Scale:
     iterations: int
     collect_steps: int
     cpu_sized: bool
+    dist: DistInfo = SINGLE
 
 
-def resolve_scale(cfg: Config) -> Scale:
+def resolve_scale(cfg: Config, dist: DistInfo = SINGLE) -> Scale:
     """Fill machine defaults: the paper's scale with CUDA, a small one on a CPU."""
-    from decap_diff.sim.model import resolve_device
-
-    device = resolve_device(cfg.sim.device)
+    device = dist.device(cfg.sim.device)
     cuda = device.startswith("cuda")
     worlds = cfg.sim.world_count if cfg.sim.world_count > 0 else (GPU_WORLDS if cuda else CPU_WORLDS)
     iterations = cfg.train.iterations if cfg.train.iterations >= 0 else (GPU_ITERATIONS if cuda else CPU_ITERATIONS)
     episode_steps = int(round(cfg.env.episode_length_s / cfg.sim.control_dt))
     steps = cfg.train.collect.steps if cfg.train.collect.steps > 0 else (episode_steps if cuda else CPU_COLLECT_STEPS)
     name = torch.cuda.get_device_name(torch.device(device)) if cuda else "cpu"
-    return Scale(device, name, worlds, iterations, min(steps, episode_steps), not cuda)
+    return Scale(device, name, worlds, iterations, min(steps, episode_steps), not cuda, dist)
 
 
 def git_commit() -> str:
@@ -104,7 +106,7 @@ def _ppo_stage(cfg: Config, scale: Scale, run_dir: Path, name: str, env, writer,
     from decap_diff.policies.ppo import build_ppo, load_checkpoint, train_stage
 
     stage_dir = run_dir / name
-    alg = build_ppo(env, cfg.train.ppo, cfg.train.seed)
+    alg = build_ppo(env, cfg.train.ppo, cfg.train.seed + scale.dist.rank, scale.dist)
     hook = make_hook(alg) if make_hook is not None else None
     start = 0
     checkpoint = stage_dir / "checkpoint.pt"
@@ -119,10 +121,11 @@ def _ppo_stage(cfg: Config, scale: Scale, run_dir: Path, name: str, env, writer,
         print(f"[{name}] resuming from iteration {start} ({checkpoint})", flush=True)
     result = train_stage(env, alg, name, scale.iterations, stage_dir, writer, start_iteration=start,
                          save_interval=cfg.train.save_interval, log_interval=cfg.train.log_interval,
-                         between_iterations=hook)
+                         between_iterations=hook, dist=scale.dist)
     record = {k: v for k, v in asdict(result).items() if k != "last_stats"}
     record["final_stats"] = result.last_stats
-    _write_json(stage_dir / "result.json", record)
+    if scale.dist.is_main:
+        _write_json(stage_dir / "result.json", record)
     return {"alg": alg, "record": record}
 
 
@@ -188,8 +191,9 @@ def collect(cfg: Config, scale: Scale, run_dir: Path, actor=None):
     return data
 
 
-def _schedule_hook(env, alg, cfg: Config):
-    """Between-iteration feedback for the schedule: adaptive gets the tracking error, learnable its gradient."""
+def _schedule_hook(env, alg, cfg: Config, dist: DistInfo = SINGLE):
+    """Between-iteration feedback for the schedule: adaptive gets the tracking error, learnable its gradient
+    (under torchrun: the job's tracking error; the learnable schedule steps on rank 0, which broadcasts it)."""
     from decap_diff.priors import AdaptiveSchedule, LearnableSchedule
 
     schedule = env.schedule
@@ -203,9 +207,11 @@ def _schedule_hook(env, alg, cfg: Config):
         if isinstance(schedule, LearnableSchedule) and (it + 1) % cfg.train.learnable.interval == 0:
             from decap_diff.learnable import ScheduleUpdater
 
-            if updater is None:
+            if updater is None and dist.is_main:
                 updater = ScheduleUpdater(env, cfg.train.learnable)
-            extra.update(updater.update(alg.actor, schedule))
+            if dist.is_main:
+                extra.update(updater.update(alg.actor, schedule))
+            dist.broadcast_state(schedule)
         extra.update({f"Prior/{k}": float(v) for k, v in schedule.log_scalars(env.global_step).items()})
         return extra
 
@@ -301,6 +307,7 @@ def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
 
 def run(cfg: Config, run_dir: Path) -> dict:
     """Run the configured stages in ``run_dir``; returns the summary (also written to ``summary.json``)."""
+    from decap_diff import distributed
     from decap_diff.imitation import load_imitation
     from decap_diff.priors import make_schedule
     from decap_diff.robots import get_spec
@@ -309,10 +316,16 @@ def run(cfg: Config, run_dir: Path) -> dict:
     if cfg.stage not in STAGES:
         raise ValueError(f"stage '{cfg.stage}' unknown; valid: {', '.join(STAGES)}")
     spec = get_spec(cfg.env.robot)
-    scale = resolve_scale(cfg)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    dist = distributed.init()  # one process unless started by torchrun; then only rank 0 writes
+    scale = resolve_scale(cfg, dist)
+    run_dir = dist.broadcast_object(run_dir)
+    if dist.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if (cfg.resume and summary_path.exists()) else {}
+    summary = dist.broadcast_object(summary)  # every rank skips what rank 0 sees as done
+    summary.update({"world_size": dist.world_size,
+                    "effective_batch": scale.world_count * cfg.train.ppo.num_steps_per_env * dist.world_size})
     summary.update({"robot": spec.name, "device": scale.device_name, "world_count": scale.world_count,
                     "iterations_per_stage": scale.iterations, "git_commit": git_commit(), "prior": cfg.prior.name,
                     "stages": summary.get("stages", {})})
@@ -325,9 +338,10 @@ def run(cfg: Config, run_dir: Path) -> dict:
               flush=True)
     from omegaconf import OmegaConf
 
-    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg), resolve=True))
-    torch.manual_seed(cfg.train.seed)
-    writer = _writer(run_dir)
+    if dist.is_main:
+        (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg), resolve=True))
+    torch.manual_seed(cfg.train.seed + dist.rank)
+    writer = _writer(run_dir) if dist.is_main else None
     stages = ("position", "collect", "torque") if cfg.stage == "all" else (cfg.stage,)
     position_alg = None
     try:
@@ -337,48 +351,52 @@ def run(cfg: Config, run_dir: Path) -> dict:
                 print("[position] already finished; skipping", flush=True)
             else:
                 t0 = time.time()
-                env = LeggedEnv(_env_cfg(cfg, "position"), _sim_cfg(cfg, scale), seed=cfg.train.seed)
+                env = LeggedEnv(_env_cfg(cfg, "position"), _sim_cfg(cfg, scale), seed=cfg.train.seed + dist.rank)
                 out = _ppo_stage(cfg, scale, run_dir, "position", env, writer)
                 position_alg = out["alg"]
                 summary["stages"]["position"] = {**out["record"], "wall_s": time.time() - t0}
-                _write_json(summary_path, summary)
+                if dist.is_main:
+                    _write_json(summary_path, summary)
                 del env
         if "collect" in stages:
             if cfg.resume and (run_dir / "imitation.npz").exists() and "collect" in summary["stages"]:
                 print("[collect] imitation.npz exists; skipping", flush=True)
-            else:
+            elif dist.is_main:
                 t0 = time.time()
                 data = collect(cfg, scale, run_dir, position_alg.actor if position_alg is not None else None)
                 summary["stages"]["collect"] = {"wall_s": time.time() - t0, "trajectories": data.trajectory_count,
                                                 "steps": data.length, "fell": data.meta["fell"]}
                 _write_json(summary_path, summary)
+            dist.barrier()  # the other ranks wait for rank 0's imitation.npz
         if "torque" in stages:
             t0 = time.time()
             imitation_path = Path(cfg.imitation) if cfg.imitation else run_dir / "imitation.npz"
             reference = load_imitation(imitation_path, spec.name, spec.joint_names, list(spec.feet))
             schedule = make_schedule(cfg.prior)
             env = LeggedEnv(_env_cfg(cfg, "decap_torque"), _sim_cfg(cfg, scale), reference=reference,
-                            schedule=schedule, seed=cfg.train.seed)
+                            schedule=schedule, seed=cfg.train.seed + dist.rank)
             out = _ppo_stage(cfg, scale, run_dir, "torque", env, writer,
-                             make_hook=lambda alg: _schedule_hook(env, alg, cfg))
+                             make_hook=lambda alg: _schedule_hook(env, alg, cfg, dist))
             torque_alg = out["alg"]
             record = {**out["record"], "wall_s": time.time() - t0, "final_prior_weight": env.prior_weight,
                       "imitation_joint_rmse": out["record"]["final_stats"].get("Imitation/joint_rmse")}
-            if cfg.train.eval_steps > 0:
+            if dist.is_main and cfg.train.eval_steps > 0:
                 torque_alg.eval_mode()
                 record["eval_without_prior"] = evaluate_without_prior(cfg, scale, torque_alg.actor, reference,
                                                                       min(cfg.train.eval_steps, reference.length))
-            if position_alg is None:
+            if dist.is_main and position_alg is None:
                 position_alg = _position_alg_for_export(cfg, scale, run_dir, env)
-            record["policy"] = str(export(cfg, run_dir, position_alg, torque_alg, env))
+            record["policy"] = str(export(cfg, run_dir, position_alg, torque_alg, env)) if dist.is_main else ""
             summary["stages"]["torque"] = record
             summary["policy"] = record["policy"]
             summary["imitation"] = str(imitation_path)
     finally:
-        writer.close()
+        if writer is not None:
+            writer.close()
     summary["wall_s_total"] = sum(s.get("wall_s", 0.0) for s in summary["stages"].values())
-    _write_json(summary_path, summary)
-    _print_summary(summary)
+    if dist.is_main:
+        _write_json(summary_path, summary)
+        _print_summary(summary)
     return summary
 
 
@@ -425,8 +443,12 @@ def main() -> None:
     from hydra.core.hydra_config import HydraConfig
     from omegaconf import OmegaConf
 
+    from decap_diff import distributed
+    import warp as wp
+
     from decap_diff.conf.schema import register
 
+    wp.config.log_level = wp.LOG_WARNING  # no line per loaded kernel module
     register()
 
     @hydra.main(version_base="1.3", config_path="conf", config_name="config")
@@ -434,7 +456,14 @@ def main() -> None:
         cfg: Config = OmegaConf.to_object(raw)
         run(cfg, Path(HydraConfig.get().runtime.output_dir))
 
-    _app()
+    dist = distributed.init()  # torchrun: join the job before Hydra, so that every rank gets the same run dir
+    try:
+        sys.argv.extend(distributed.hydra_overrides(dist, sys.argv[1:]))
+        distributed.silence_stdout(dist)
+        _app()
+        dist.barrier()  # the other ranks stay until rank 0 has evaluated and exported (not after a failure)
+    finally:
+        distributed.shutdown()
 
 
 if __name__ == "__main__":

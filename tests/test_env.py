@@ -299,11 +299,6 @@ def test_upside_down_on_the_ground_terminates(position_env, go1_spec, monkeypatc
 # --- graph vs plain loop ----------------------------------------------------------------------------------------------
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="LeggedEnv._simulate: the graph warm-up _substeps() call advances the physics and is not undone, so "
-           "the first graph step simulates two policy periods (and the solver warm start differs)",
-)
 def test_graph_and_plain_loop_are_bit_identical(env_factory):
     graph, plain = (env_factory("position", world_count=2, graph=g, seed=5) for g in (True, False))
     assert torch.equal(graph.joint_q, plain.joint_q)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import zipfile
 
 import numpy as np
 import pytest
@@ -138,9 +137,6 @@ def test_not_an_npz(tmp_path):
     assert str(path) in str(err.value)
 
 
-@pytest.mark.xfail(strict=True, raises=zipfile.BadZipFile,
-                   reason="load_imitation lets zipfile.BadZipFile (not an OSError/ValueError) escape without the "
-                          "path for a truncated .npz")
 def test_truncated_file(saved, tmp_path):
     path = tmp_path / "truncated.npz"
     path.write_bytes(saved.read_bytes()[: saved.stat().st_size // 2])
@@ -149,9 +145,6 @@ def test_truncated_file(saved, tmp_path):
     assert str(path) in str(err.value)
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError,
-                   reason="np.load of a plain .npy returns an ndarray; load_imitation's `with` on it raises "
-                          "TypeError instead of ImitationDataError")
 def test_npy_instead_of_npz(tmp_path):
     path = tmp_path / "array.npz"
     with open(path, "wb") as f:

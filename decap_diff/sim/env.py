@@ -414,16 +414,29 @@ class LeggedEnv:
             self._substeps()
             return
         if self._graph is None:
-            self._substeps()  # warm-up: compiles kernels and lets the solver allocate outside the capture
+            # Warm-up (compiles kernels, lets the solver allocate outside the capture), then capture; the warm-up
+            # must not advance the worlds, so their state and the solver's warm start are put back afterwards.
+            saved = [wp.clone(a) for a in self._warmup_state()]
+            self._substeps()
             with wp.ScopedCapture(self.model.device) as capture:
                 self._substeps()
             self._graph = capture.graph
-            # The warm-up stepped the physics once more (capture only records); the states stay valid.
+            for array, copy in zip(self._warmup_state(), saved, strict=True):
+                wp.copy(array, copy)
         wp.capture_launch(self._graph)
 
-    def _reference_at(self, table: torch.Tensor) -> torch.Tensor:
-        """Each world's entry of a (N, T, ...) reference table at its episode step (clamped to T − 1)."""
-        step = torch.clamp(self.episode_length_buf, max=self.ref_length - 1)
+    def _warmup_state(self) -> list:
+        s = self.state_0
+        return [s.joint_q, s.joint_qd, s.body_q, s.body_qd, self.solver.mjw_data.qacc_warmstart]
+
+    def _reference_at(self, table: torch.Tensor, lag: int = 0) -> torch.Tensor:
+        """Each world's entry of a (N, T, ...) reference table at its episode step minus ``lag`` (clamped).
+
+        Entry k of the imitation data is the state the position policy reached after its (k+1)-th step. Before a
+        step (episode step k) the prior's target is entry k; after it (the counter is k+1) the rewards compare
+        the reached state with entry k too, so they read with ``lag=1``.
+        """
+        step = torch.clamp(self.episode_length_buf - lag, min=0, max=self.ref_length - 1)
         return table[self.trajectory, step]
 
     def _ground_height(self, xy: torch.Tensor) -> torch.Tensor:
@@ -485,10 +498,10 @@ class LeggedEnv:
             commands=self.commands,
         )
         if self.reference is not None:
-            self.frame.ref_joint_pos = self._reference_at(self.ref_q)
-            self.frame.ref_base_height = self._reference_at(self.ref_base_height)
-            self.frame.ref_foot_pos_b = self._reference_at(self.ref_foot_pos_b)
-            self.frame.ref_foot_height = self._reference_at(self.ref_foot_height)
+            self.frame.ref_joint_pos = self._reference_at(self.ref_q, lag=1)
+            self.frame.ref_base_height = self._reference_at(self.ref_base_height, lag=1)
+            self.frame.ref_foot_pos_b = self._reference_at(self.ref_foot_pos_b, lag=1)
+            self.frame.ref_foot_height = self._reference_at(self.ref_foot_height, lag=1)
 
     def _check_terminations(self) -> None:
         f = self.frame
