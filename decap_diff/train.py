@@ -440,12 +440,11 @@ def _print_summary(summary: dict) -> None:
 def main() -> None:
     """Hydra entry point."""
     import hydra
+    import warp as wp
     from hydra.core.hydra_config import HydraConfig
     from omegaconf import OmegaConf
 
     from decap_diff import distributed
-    import warp as wp
-
     from decap_diff.conf.schema import register
 
     wp.config.log_level = wp.LOG_WARNING  # no line per loaded kernel module
