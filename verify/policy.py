@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from decap_diff.commands import training_command_range
 from decap_diff.policies.bundle import (
     ActionType,
     BundleError,
@@ -510,26 +511,6 @@ def _layout(value: Any, where: str) -> list[ObsTerm]:
         clip = None if clip is None else _number(clip, f"{label}.clip", positive=True)
         terms.append(ObsTerm(str(term["name"]), dim, scale, clip))
     return terms
-
-
-def training_command_range(config: Mapping[str, Any], torque: bool) -> tuple[float, float, float] | None:
-    """The command range a decap_diff-trained policy saw, from its bundle's resolved training config.
-
-    The env's uniform ranges (``env.commands.{lin_vel_x, lin_vel_y, ang_vel_z}``); a torque network followed the
-    imitation references, so with ``torque`` the imitation grid (``train.collect``) narrows them. ``None`` when the
-    config holds neither (a foreign policy, a hand-built bundle).
-    """
-    keys = ("lin_vel_x", "lin_vel_y", "ang_vel_z")
-    limits = []
-    env = (config.get("env") or {}).get("commands") if isinstance(config.get("env"), Mapping) else None
-    collect = (config.get("train") or {}).get("collect") if isinstance(config.get("train"), Mapping) else None
-    for source in (env, collect if torque else None):
-        if isinstance(source, Mapping) and all(isinstance(source.get(k), list | tuple) and source.get(k)
-                                               for k in keys):
-            limits.append([max(abs(float(v)) for v in source[k]) for k in keys])
-    if not limits:
-        return None
-    return tuple(float(v) for v in np.min(limits, axis=0))  # type: ignore[return-value]
 
 
 def check_policy(policy: DeployPolicy) -> RobotSpec:

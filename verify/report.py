@@ -22,61 +22,11 @@ from typing import Any
 
 import numpy as np
 
+from decap_diff.metrics import AGGREGATE_FIELDS, aggregate  # noqa: F401  (AGGREGATE_FIELDS re-exported)
 from verify.rollout import RolloutResult
 
 FORMAT = "decap_diff.drake_report"
 VERSION = 1
-
-AGGREGATE_FIELDS: dict[str, tuple[str, str]] = {
-    "lin_vel_error_rms": ("mean", "m/s"),
-    "yaw_rate_error_rms": ("mean", "rad/s"),
-    "roll_rms": ("mean", "rad"),
-    "pitch_rms": ("mean", "rad"),
-    "roll_max": ("max", "rad"),
-    "pitch_max": ("max", "rad"),
-    "torque_abs_mean": ("mean", "N·m"),
-    "torque_rms": ("mean", "N·m"),
-    "torque_max": ("max", "N·m"),
-    "torque_limit_fraction": ("mean", "share"),
-    "power_mean": ("mean", "W"),
-    "survival_time": ("mean", "s"),
-    "distance": ("mean", "m"),
-}
-"""Rollout metric -> (how seeds are combined, unit) in the aggregates (``<metric>_<how>``)."""
-
-
-def aggregate(results: Sequence[RolloutResult]) -> list[dict[str, Any]]:
-    """Aggregates per (controller, level), in first-appearance order.
-
-    Each holds ``controller``, ``level``, ``rollouts``, ``falls``, ``fall_rate``, ``fall_reasons`` {reason: count},
-    ``<metric>_mean`` / ``<metric>_max`` for :data:`AGGREGATE_FIELDS` and ``foot_contact_fraction_mean`` {foot: share}.
-    """
-    groups: dict[tuple[str, int], list[RolloutResult]] = {}
-    for result in results:
-        groups.setdefault((result.controller, result.level), []).append(result)
-    rows = []
-    for (controller, level), group in groups.items():
-        metrics = [r.metrics for r in group]
-        falls = sum(bool(m["fell"]) for m in metrics)
-        reasons: dict[str, int] = {}
-        for m in metrics:
-            if m["fell"]:
-                reason = str(m["fall_reason"]).split(":")[0]
-                reasons[reason] = reasons.get(reason, 0) + 1
-        row: dict[str, Any] = {"controller": controller, "level": level, "rollouts": len(group), "falls": falls,
-                               "fall_rate": falls / len(group), "fall_reasons": reasons}
-        for name, (how, _) in AGGREGATE_FIELDS.items():
-            values = [m[name] for m in metrics if m.get(name) is not None]
-            if not values:
-                row[f"{name}_{how}"] = None
-            else:
-                row[f"{name}_{how}"] = float(np.mean(values) if how == "mean" else np.max(values))
-        feet = [m["foot_contact_fraction"] for m in metrics if "foot_contact_fraction" in m]
-        row["foot_contact_fraction_mean"] = ({foot: float(np.mean([f[foot] for f in feet])) for foot in feet[0]}
-                                             if feet else None)
-        rows.append(row)
-    return rows
-
 
 def performance(results: Sequence[RolloutResult], wall_s: float | None, jobs: int) -> dict[str, Any]:
     """CPU cost figures: per rollout and per 10 s of simulated time (simulation only, and with the plant build)."""

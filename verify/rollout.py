@@ -14,7 +14,9 @@ Conventions of the samples (one per control period, taken at its end):
 - a fall ends the rollout: a termination link (the spec's ``termination_links``) touches the ground, |roll| or
   |pitch| exceeds ``max_tilt``, or the base is less than ``min_base_height`` above the ground under it.
 
-Imports pydrake, numpy, torch and decap_diff.{policies,robots,terrain} only (never Warp, Newton or decap_diff.sim).
+Commands and metrics come from :mod:`decap_diff.commands` and :mod:`decap_diff.metrics` (shared with the Newton
+player, so both simulators use one definition). Imports pydrake, numpy, torch and
+decap_diff.{commands,metrics,policies,robots,terrain} only (never Warp, Newton or decap_diff.sim).
 """
 
 from __future__ import annotations
@@ -26,11 +28,15 @@ import multiprocessing
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
+from decap_diff.commands import DEFAULT_COMMAND_RANGE, CommandSegment, command_at, command_schedule  # noqa: F401
+from decap_diff.metrics import MIN_BASE_HEIGHT_FRACTION, rollout_metrics
+from decap_diff.metrics import RolloutSamples as _Samples
+from decap_diff.metrics import fall_reason as _shared_fall_reason
 from decap_diff.robots import get_spec
 from decap_diff.robots.spec import RobotSpec
 from decap_diff.terrain import Terrain, TerrainCfg, generate
@@ -68,14 +74,16 @@ class RolloutCfg:
     terrain_kind: str = "boards"
     terrain_size: float | None = None
     terrain_cell: float = 0.1
-    command_range: tuple[float, float, float] = (0.5, 0.25, 0.5)
+    command_range: tuple[float, float, float] = DEFAULT_COMMAND_RANGE
     max_tilt: float = 1.0
     min_base_height: float | None = None
     keep_trace: bool = False
 
     def base_height_threshold(self, spec: RobotSpec) -> float:
         """Base height above the ground below which the robot has fallen [m] (see ``min_base_height``)."""
-        return self.min_base_height if self.min_base_height is not None else 0.4 * spec.spawn_height
+        if self.min_base_height is not None:
+            return self.min_base_height
+        return MIN_BASE_HEIGHT_FRACTION * spec.spawn_height
 
     def terrain_side(self) -> float:
         """Side of the square terrain grid [m] (see ``terrain_size``)."""
@@ -96,55 +104,6 @@ class RolloutTask:
     seed: int
     rerun_path: str | None = None
     keep_trace: bool = False
-
-
-# --------------------------------------------------------------------------------------------------- commands
-
-
-@dataclass(frozen=True)
-class CommandSegment:
-    """A constant velocity command over ``[start, end)`` [s]: ``command`` = (v_x [m/s], v_y [m/s], ω_z [rad/s])."""
-
-    name: str
-    start: float
-    end: float
-    command: tuple[float, float, float]
-
-
-def command_schedule(seed: int, duration: float, command_range: Sequence[float] = (0.5, 0.25, 0.5),
-                     ) -> list[CommandSegment]:
-    """A fixed, seeded command schedule: forward, lateral, turn and stop segments of equal length.
-
-    The seed draws each magnitude uniformly in [0.6, 1.0] x its range and the signs of the lateral and turn
-    segments; forward is always forward.
-
-    Args:
-        seed: Rollout seed.
-        duration: Rollout length [s].
-        command_range: Largest |v_x| [m/s], |v_y| [m/s], |ω_z| [rad/s].
-
-    Returns:
-        Four segments covering ``[0, duration)``.
-    """
-    rng = np.random.default_rng([seed, 0xC0DE])
-    magnitude = rng.uniform(0.6, 1.0, size=3)
-    sign = np.where(rng.integers(0, 2, size=2) > 0, 1.0, -1.0)
-    commands = [
-        ("forward", (float(magnitude[0] * command_range[0]), 0.0, 0.0)),
-        ("lateral", (0.0, float(sign[0] * magnitude[1] * command_range[1]), 0.0)),
-        ("turn", (0.0, 0.0, float(sign[1] * magnitude[2] * command_range[2]))),
-        ("stop", (0.0, 0.0, 0.0)),
-    ]
-    edges = np.linspace(0.0, duration, len(commands) + 1)
-    return [CommandSegment(name, float(edges[i]), float(edges[i + 1]), cmd) for i, (name, cmd) in enumerate(commands)]
-
-
-def command_at(schedule: Sequence[CommandSegment], t: float) -> np.ndarray:
-    """The command active at time ``t`` [s], shape (3,) (the last segment's after the end)."""
-    for segment in schedule:
-        if t < segment.end:
-            return np.array(segment.command)
-    return np.array(schedule[-1].command)
 
 
 # --------------------------------------------------------------------------------------------------- state
@@ -349,22 +308,6 @@ class RolloutResult:
         return asdict(self)
 
 
-@dataclass
-class _Samples:
-    """Per-control-period samples of one rollout (lists of arrays, stacked at the end)."""
-
-    time: list[float] = field(default_factory=list)
-    rpy: list[np.ndarray] = field(default_factory=list)
-    lin_vel: list[np.ndarray] = field(default_factory=list)
-    ang_vel: list[np.ndarray] = field(default_factory=list)
-    command: list[np.ndarray] = field(default_factory=list)
-    torque: list[np.ndarray] = field(default_factory=list)
-    joint_vel: list[np.ndarray] = field(default_factory=list)
-    feet: list[np.ndarray] = field(default_factory=list)
-    height: list[float] = field(default_factory=list)
-    position: list[np.ndarray] = field(default_factory=list)
-
-
 def run_rollout(policy: DeployPolicy, controller: ControllerKind | str, level: int, seed: int,
                 cfg: RolloutCfg | None = None, recorder: Any = None) -> RolloutResult:
     """Simulate one controller of ``policy`` on the level-``level`` ground of ``seed`` for ``cfg.duration``.
@@ -508,69 +451,9 @@ def _ground_contacts(results, world: int) -> set[int]:
 
 def _fall_reason(state: RobotState, rpy: np.ndarray, height: float, touching: set[int], termination: dict[int, str],
                  max_tilt: float, min_height: float) -> str | None:
-    if not state.finite():
-        return "diverged"
-    for body, name in termination.items():
-        if body in touching:
-            return f"contact:{name}"
-    if abs(rpy[0]) > max_tilt or abs(rpy[1]) > max_tilt:
-        return "attitude"
-    if height < min_height:
-        return "height"
-    return None
-
-
-def rollout_metrics(samples: _Samples, torque_limits: np.ndarray, feet: Sequence[str], fall_reason: str | None,
-                    fall_time: float | None, duration: float) -> dict[str, Any]:
-    """Metrics of one rollout from its samples (all up to the fall, if any).
-
-    Returns:
-        ``fell``, ``fall_reason`` (``contact:<link>``, ``attitude``, ``height``, ``diverged`` or None),
-        ``fall_time`` [s] or None, ``survival_time`` [s], ``roll_rms``/``roll_max``/``pitch_rms``/``pitch_max``
-        [rad] (max of |angle|), ``lin_vel_error_rms`` [m/s] (base-frame (v_x, v_y) against the command),
-        ``yaw_rate_error_rms`` [rad/s], ``torque_abs_mean``/``torque_rms``/``torque_max`` [N·m] over joints and
-        time, ``torque_limit_fraction`` (share of samples with any joint at its limit), ``power_mean`` [W]
-        (Σ_j |τ_j q̇_j|), ``foot_contact_fraction`` {foot: share}, ``distance`` [m] (base xy travel from the
-        start), ``base_height_mean`` [m] above the ground, ``samples``.
-    """
-    n = len(samples.time)
-    if n == 0:
-        return {"fell": fall_reason is not None, "fall_reason": fall_reason, "fall_time": fall_time,
-                "survival_time": 0.0, "samples": 0}
-    rpy = np.array(samples.rpy)
-    lin_vel = np.array(samples.lin_vel)
-    ang_vel = np.array(samples.ang_vel)
-    command = np.array(samples.command)
-    torque = np.array(samples.torque)
-    joint_vel = np.array(samples.joint_vel)
-    feet_contact = np.array(samples.feet, dtype=float)
-    position = np.array(samples.position)
-    at_limit = np.any(np.abs(torque) >= torque_limits * (1.0 - 1e-6), axis=1)
-
-    def rms(x: np.ndarray) -> float:
-        return float(np.sqrt(np.mean(np.square(x))))
-
-    return {
-        "fell": fall_reason is not None,
-        "fall_reason": fall_reason,
-        "fall_time": fall_time,
-        "survival_time": float(fall_time if fall_time is not None else duration),
-        "roll_rms": rms(rpy[:, 0]),
-        "roll_max": float(np.max(np.abs(rpy[:, 0]))),
-        "pitch_rms": rms(rpy[:, 1]),
-        "pitch_max": float(np.max(np.abs(rpy[:, 1]))),
-        "lin_vel_error_rms": float(np.sqrt(np.mean(np.sum(np.square(lin_vel[:, :2] - command[:, :2]), axis=1)))),
-        "yaw_rate_error_rms": rms(ang_vel[:, 2] - command[:, 2]),
-        "torque_abs_mean": float(np.mean(np.abs(torque))),
-        "torque_rms": rms(torque),
-        "torque_max": float(np.max(np.abs(torque))),
-        "torque_limit_fraction": float(np.mean(at_limit)),
-        "power_mean": float(np.mean(np.sum(np.abs(torque * joint_vel), axis=1))),
-        "foot_contact_fraction": {foot: float(v) for foot, v in zip(feet, feet_contact.mean(axis=0), strict=True)},
-        "distance": float(np.linalg.norm(position[-1, :2] - position[0, :2])),
-        "base_height_mean": float(np.mean(samples.height)),
-        "samples": n,
-    }
+    touching_links = [name for body, name in termination.items() if body in touching]
+    return _shared_fall_reason(state.finite(), touching_links, float(rpy[0]), float(rpy[1]), height, max_tilt,
+                               min_height)
 
 
 # --------------------------------------------------------------------------------------------------- sweeps

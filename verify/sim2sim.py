@@ -1,0 +1,422 @@
+"""Newton vs Drake on flat ground: ``python verify/sim2sim.py POLICY [--seeds N] [--duration S] [--out DIR]``.
+
+Runs the same bundle, the same seeds and command schedules (:mod:`decap_diff.commands`) and the same fall and
+metric definitions (:mod:`decap_diff.metrics`) on flat ground in both simulators:
+
+- Drake through the verification's rollout API (``verify.rollout.run_sweep`` at level 0, point contact, SAP);
+- Newton through a subprocess ``python -m decap_diff.play ... --json`` (MuJoCo-Warp at the bundle's sim dt), so
+  this module never imports Warp, Newton or ``decap_diff.sim``.
+
+Both run at once (the Newton subprocess beside the Drake sweep). Writes into ``--out``:
+
+- ``sim2sim.json``: settings, both simulators' per-rollout records and aggregates, and per controller the
+  comparison (each aggregate side by side with the gap Newton − Drake, and per-seed fall agreement);
+- ``sim2sim.md``: the comparison tables;
+- ``sim2sim.png``: per-rollout distributions (survival time, tracking errors, torque) side by side;
+- ``newton.json`` and ``newton.log``: the player's own report and output.
+
+Bad input (a corrupt bundle, an unknown controller, a bundle the Newton env cannot run) stops with
+``error: ...`` and exit code 2; a failed Newton run exits with 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+if __package__ in (None, ""):  # run as a script: make the repository root importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+log = logging.getLogger("verify.sim2sim")
+
+ROOT = Path(__file__).resolve().parents[1]
+FORMAT = "decap_diff.sim2sim"
+VERSION = 1
+SIMULATORS = ("drake", "newton")
+
+COMPARED: dict[str, tuple[str, str, str]] = {
+    "fall_rate": ("fall rate", "share", "{:.2f}"),
+    "survival_time_mean": ("survived", "s", "{:.2f}"),
+    "lin_vel_error_rms_mean": ("v error RMS", "m/s", "{:.3f}"),
+    "yaw_rate_error_rms_mean": ("ω error RMS", "rad/s", "{:.3f}"),
+    "roll_rms_mean": ("roll RMS", "rad", "{:.3f}"),
+    "pitch_rms_mean": ("pitch RMS", "rad", "{:.3f}"),
+    "torque_abs_mean_mean": ("mean |τ|", "N·m", "{:.2f}"),
+    "torque_max_max": ("max |τ|", "N·m", "{:.1f}"),
+    "power_mean_mean": ("power", "W", "{:.1f}"),
+    "distance_mean": ("distance", "m", "{:.2f}"),
+}
+"""Aggregate -> (label, unit, format) compared side by side, in table order."""
+
+DISTRIBUTIONS: dict[str, str] = {
+    "survival_time": "survival time [s]",
+    "lin_vel_error_rms": "v error RMS [m/s]",
+    "yaw_rate_error_rms": "ω error RMS [rad/s]",
+    "torque_abs_mean": "mean |τ| [N·m]",
+}
+"""Per-rollout metrics plotted in ``sim2sim.png``."""
+
+
+# --------------------------------------------------------------------------------------------------- comparison
+
+
+def compare(drake: Sequence[Mapping[str, Any]], newton: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Per controller: both simulators' aggregates side by side, the gaps, and per-seed fall agreement.
+
+    Args:
+        drake: Drake records (``controller``, ``level``, ``seed``, ``metrics``).
+        newton: Newton records, same fields.
+
+    Returns:
+        One row per controller (Drake's order, then Newton-only ones): ``controller``, ``rollouts`` per simulator,
+        ``drake`` and ``newton`` (aggregates of :func:`decap_diff.metrics.aggregate`), ``gap`` {aggregate: Newton −
+        Drake} for :data:`COMPARED`, ``paired_seeds``, ``fall_agreement`` (share of paired seeds where both fell or
+        both survived), ``survival_gap_mean`` (mean over paired seeds of Newton − Drake survival time [s]).
+    """
+    from decap_diff.metrics import aggregate
+
+    rows = []
+    aggregates = {name: {row["controller"]: row for row in aggregate(records)}
+                  for name, records in (("drake", drake), ("newton", newton))}
+    controllers = list(dict.fromkeys([r["controller"] for r in drake] + [r["controller"] for r in newton]))
+    for controller in controllers:
+        by_sim = {name: aggregates[name].get(controller) for name in SIMULATORS}
+        gap = {}
+        for key in COMPARED:
+            values = [None if by_sim[name] is None else by_sim[name].get(key) for name in SIMULATORS]
+            gap[key] = None if None in values else float(values[1] - values[0])
+        seeds = {name: {r["seed"]: r["metrics"] for r in records if r["controller"] == controller}
+                 for name, records in (("drake", drake), ("newton", newton))}
+        paired = sorted(set(seeds["drake"]) & set(seeds["newton"]))
+        agree = [bool(seeds["drake"][s]["fell"]) == bool(seeds["newton"][s]["fell"]) for s in paired]
+        survival = [seeds["newton"][s]["survival_time"] - seeds["drake"][s]["survival_time"] for s in paired]
+        rows.append({
+            "controller": controller,
+            "rollouts": {name: 0 if by_sim[name] is None else by_sim[name]["rollouts"] for name in SIMULATORS},
+            "drake": by_sim["drake"],
+            "newton": by_sim["newton"],
+            "gap": gap,
+            "paired_seeds": len(paired),
+            "fall_agreement": float(sum(agree) / len(agree)) if agree else None,
+            "survival_gap_mean": float(sum(survival) / len(survival)) if survival else None,
+        })
+    return rows
+
+
+def _fmt(value: Any, pattern: str = "{:.3f}") -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    return pattern.format(value)
+
+
+def _signed(value: Any, pattern: str) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    return ("+" if value >= 0 else "") + pattern.format(value)
+
+
+def markdown(report: Mapping[str, Any]) -> str:
+    """``sim2sim.md``: what was run and, per controller, each figure in Drake and Newton with the gap."""
+    s, policy = report["settings"], report["policy"]
+    newton_dev = report["newton"].get("device") or "–"
+    lines = [
+        "# Sim-to-sim: Newton vs Drake, flat ground",
+        "",
+        f"- policy: `{policy.get('source')}` (robot `{policy.get('robot')}`, networks "
+        f"{', '.join(sorted(policy.get('networks', {})))}, commit {policy.get('git_commit') or '–'})",
+        f"- {s['seeds']} seeds x {s['duration']} s per controller, same seeded command schedules in both "
+        f"(forward, lateral, turn, stop; magnitudes 0.6-1.0 x {tuple(s['command_range'])}, "
+        f"{s['command_range_source']}); schedules identical: {'yes' if report['commands_match'] else 'NO'}",
+        f"- Drake: point contact, SAP, dt {s['drake_dt']} s. Newton: MuJoCo-Warp, dt {s['newton_dt']} s x "
+        f"{s['newton_decimation']}, device {newton_dev}",
+        f"- fall: termination-link contact, |roll| or |pitch| > {s['max_tilt']} rad, or base height < "
+        f"{s['min_base_height']:.3f} m (one definition, `decap_diff.metrics`)",
+        "",
+    ]
+    for row in report["comparison"]:
+        lines += [f"## {row['controller']}", "",
+                  f"Rollouts: Drake {row['rollouts']['drake']}, Newton {row['rollouts']['newton']}; per-seed fall "
+                  f"agreement {_fmt(row['fall_agreement'], '{:.2f}')} over {row['paired_seeds']} seeds; mean "
+                  f"survival gap {_signed(row['survival_gap_mean'], '{:.2f}')} s (Newton − Drake).", "",
+                  "| figure | Drake | Newton | gap (Newton − Drake) |", "|---|---:|---:|---:|"]
+        for key, (label, unit, pattern) in COMPARED.items():
+            drake = None if row["drake"] is None else row["drake"].get(key)
+            newton = None if row["newton"] is None else row["newton"].get(key)
+            lines.append(f"| {label} [{unit}] | {_fmt(drake, pattern)} | {_fmt(newton, pattern)} | "
+                         f"{_signed(row['gap'][key], pattern)} |")
+        reasons = {name: (row[name] or {}).get("fall_reasons") or {} for name in SIMULATORS}
+        if any(reasons.values()):
+            lines += ["", "Fall reasons: " + "; ".join(
+                f"{name} " + (", ".join(f"{k} {v}" for k, v in sorted(r.items())) or "none")
+                for name, r in reasons.items())]
+        lines.append("")
+    perf = report["performance"]
+    lines += [f"Errors are RMS over time in the base frame until a fall, averaged over seeds. Wall time: Drake "
+              f"sweep {_fmt(perf.get('drake_wall_s'), '{:.1f}')} s, Newton run "
+              f"{_fmt(perf.get('newton_wall_s'), '{:.1f}')} s (side by side).", "", "![distributions](sim2sim.png)", ""]
+    return "\n".join(lines)
+
+
+def plot_distributions(report: Mapping[str, Any], path: Path) -> None:
+    """Per-rollout distributions of :data:`DISTRIBUTIONS`: per controller, Drake and Newton side by side."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    records = {name: report[name]["records"] for name in SIMULATORS}
+    controllers = [row["controller"] for row in report["comparison"]]
+    colors = {"drake": "tab:blue", "newton": "tab:orange"}
+    fig, axes = plt.subplots(1, len(DISTRIBUTIONS), figsize=(3.6 * len(DISTRIBUTIONS), 3.6), dpi=120,
+                             squeeze=False)
+    rng = np.random.default_rng(0)
+    for ax, (metric, label) in zip(axes[0], DISTRIBUTIONS.items(), strict=True):
+        for c, controller in enumerate(controllers):
+            for k, name in enumerate(SIMULATORS):
+                values = [r["metrics"].get(metric) for r in records[name] if r["controller"] == controller]
+                values = [v for v in values if v is not None and math.isfinite(v)]
+                x = c + (k - 0.5) * 0.36
+                if values:
+                    ax.boxplot([values], positions=[x], widths=0.28, showfliers=False, patch_artist=True,
+                               boxprops={"facecolor": colors[name], "alpha": 0.35},
+                               medianprops={"color": colors[name]})
+                    ax.scatter(x + rng.uniform(-0.07, 0.07, len(values)), values, s=10, color=colors[name],
+                               zorder=3, label=name if c == 0 else None)
+        ax.set_xticks(range(len(controllers)))
+        ax.set_xticklabels(controllers)
+        ax.set_title(label, fontsize=10)
+        ax.grid(alpha=0.3, axis="y")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(f"Newton vs Drake, flat ground, {report['settings']['seeds']} seeds x "
+                 f"{report['settings']['duration']} s", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _json_safe(value: Any) -> Any:
+    """NaN/inf -> None and numpy scalars -> Python, so the file is strict JSON."""
+    if isinstance(value, Mapping):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def write_outputs(out: Path, report: Mapping[str, Any]) -> dict[str, Path]:
+    """Write ``sim2sim.json``, ``sim2sim.md`` and ``sim2sim.png`` into ``out``; returns name -> path."""
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"json": out / "sim2sim.json", "md": out / "sim2sim.md", "png": out / "sim2sim.png"}
+    paths["json"].write_text(json.dumps(_json_safe(report), indent=1, allow_nan=False) + "\n")
+    paths["md"].write_text(markdown(report))
+    plot_distributions(report, paths["png"])
+    return paths
+
+
+# --------------------------------------------------------------------------------------------------- runs
+
+
+def newton_command(policy: str, controllers: Sequence[str], seeds: int, duration: float, command_range: Sequence[float],
+                   max_tilt: float, min_base_height: float, json_path: Path, device: str) -> list[str]:
+    """The ``decap_diff.play`` command line of the Newton side (one world per seed, seeds 0..N-1)."""
+    command = [sys.executable, "-m", "decap_diff.play", str(policy), "--controller", ",".join(controllers),
+               "--worlds", str(seeds), "--seed", "0", "--duration", repr(float(duration)),
+               "--command-range", ",".join(repr(float(v)) for v in command_range),
+               "--max-tilt", repr(float(max_tilt)), "--min-base-height", repr(float(min_base_height)),
+               "--json", str(json_path), "-q"]
+    if device:
+        command += ["--device", device]
+    return command
+
+
+def _schedules_match(drake: Sequence[Mapping[str, Any]], newton: Sequence[Mapping[str, Any]]) -> bool:
+    """True when every (controller, seed) run in both simulators followed the same command schedule."""
+    newton_commands = {(r["controller"], r["seed"]): r["commands"] for r in newton}
+    pairs = [(r["commands"], newton_commands.get((r["controller"], r["seed"]))) for r in drake]
+    return bool(pairs) and all(n is not None and _close(d, n) for d, n in pairs)
+
+
+def _close(a: Any, b: Any) -> bool:
+    if isinstance(a, Mapping) and isinstance(b, Mapping):
+        return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float | int) and isinstance(b, float | int):
+        return abs(float(a) - float(b)) <= 1e-9 * max(1.0, abs(float(a)))
+    return a == b
+
+
+# --------------------------------------------------------------------------------------------------- CLI
+
+
+def _positive(kind):
+    def parse(text: str):
+        value = kind(text)
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+        return value
+
+    return parse
+
+
+def _command_range(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(item) for item in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"command range must be VX,VY,WZ numbers, got {text!r}") from None
+    if len(values) != 3 or any(not v >= 0 for v in values):
+        raise argparse.ArgumentTypeError(f"command range must be three numbers >= 0 (VX,VY,WZ), got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line parser."""
+    parser = argparse.ArgumentParser(prog="python verify/sim2sim.py",
+                                     description="Newton vs Drake on flat ground (see the module docstring).")
+    parser.add_argument("policy", help="policy bundle (policy.pt)")
+    parser.add_argument("--seeds", type=_positive(int), default=10, help="seeds per controller (10)")
+    parser.add_argument("--duration", type=_positive(float), default=10.0, help="rollout length [s] (10)")
+    parser.add_argument("--out", help="output folder (default: sim2sim next to the policy)")
+    parser.add_argument("--controllers", default=None,
+                        help="comma-separated subset of position,torque,assisted (default: all the policy supports)")
+    parser.add_argument("--dt", type=_positive(float), default=0.002, help="Drake physics step [s] (0.002)")
+    parser.add_argument("--device", default="", help="Newton device: cpu, cuda or cuda:N (default: CUDA when "
+                        "present)")
+    parser.add_argument("--command-range", type=_command_range, default=None,
+                        help="largest |v_x| [m/s], |v_y| [m/s], |ω_z| [rad/s] (default: the training ranges in the "
+                        "bundle's config, else 0.5,0.25,0.5)")
+    parser.add_argument("--max-tilt", type=_positive(float), default=1.0, help="fall at |roll| or |pitch| above "
+                        "this [rad] (1.0)")
+    parser.add_argument("--min-base-height", type=_positive(float), default=None,
+                        help="fall at a base height below this [m] (default: 0.4 x the spec's spawn height)")
+    parser.add_argument("--jobs", type=_positive(int), default=None,
+                        help="Drake worker processes (default: cores − 1, the Newton run takes one)")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only errors on stderr")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the comparison; returns the exit code (0 success, 1 Newton run failed, 2 bad input)."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
+    logging.getLogger("matplotlib").setLevel(logging.WARNING)
+
+    import torch
+
+    torch.set_num_threads(1)
+    from decap_diff.commands import DEFAULT_COMMAND_RANGE
+    from decap_diff.policies.bundle import BundleError
+    from decap_diff.robots import get_spec
+    from verify.controllers import Controller, available_controllers, parse_controllers
+    from verify.policy import PolicyError, PolicySource, load_policy
+    from verify.rollout import RolloutCfg, build_rollout_plant, rollout_terrain, run_sweep, sweep_tasks
+
+    try:
+        source = PolicySource(str(args.policy))
+        policy = load_policy(source)
+        if policy.origin != "bundle":
+            raise PolicyError(f"{policy.source}: the Newton player needs a decap_diff bundle")
+        available = available_controllers(policy)
+        try:
+            controllers = available if args.controllers is None else parse_controllers(args.controllers)
+        except ValueError as err:
+            raise PolicyError(str(err)) from None
+        if not controllers:
+            raise PolicyError(f"{policy.source}: supports no controller (networks {sorted(policy.networks)})")
+        if args.command_range is not None:
+            command_range, range_source = tuple(args.command_range), "--command-range"
+        elif policy.command_range is not None:
+            command_range, range_source = tuple(policy.command_range), "the policy's training config"
+        else:
+            command_range, range_source = DEFAULT_COMMAND_RANGE, "default"
+        cfg = RolloutCfg(duration=args.duration, dt=args.dt, command_range=command_range, max_tilt=args.max_tilt,
+                         min_base_height=args.min_base_height)
+        decimation = policy.control_dt / cfg.dt
+        if abs(decimation - round(decimation)) > 1e-6 or round(decimation) < 1:
+            raise PolicyError(f"{policy.source}: control_dt {policy.control_dt} s is not an integer multiple of "
+                              f"--dt {cfg.dt} s")
+        flat = rollout_terrain(0, 0, cfg)
+        for kind in controllers:
+            build_rollout_plant(policy, Controller(policy, kind), flat, cfg.dt)
+    except (BundleError, PolicyError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+
+    names = [c.value for c in controllers]
+    spec = get_spec(policy.robot)
+    min_height = cfg.base_height_threshold(spec)
+    out = Path(args.out) if args.out else Path(args.policy).resolve().parent / "sim2sim"
+    out.mkdir(parents=True, exist_ok=True)
+    newton_json, newton_log = out / "newton.json", out / "newton.log"
+    newton_json.unlink(missing_ok=True)
+    command = newton_command(str(Path(args.policy).resolve()), names, args.seeds, args.duration, command_range,
+                             args.max_tilt, min_height, newton_json, args.device)
+    log.info("%s: %s x %d seeds x %.1f s on flat ground, Drake and Newton side by side", policy.source,
+             ",".join(names), args.seeds, args.duration)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    wall = time.perf_counter()
+    with newton_log.open("w") as log_file:
+        newton = subprocess.Popen(command, cwd=ROOT, env=env, stdout=log_file, stderr=subprocess.STDOUT)
+        try:
+            jobs = args.jobs or max(1, len(os.sched_getaffinity(0)) - 1)
+            tasks = sweep_tasks(names, [0], list(range(args.seeds)))
+            drake_results = run_sweep(source, tasks, cfg, jobs=jobs, policy=policy)
+            drake_wall = time.perf_counter() - wall
+            log.info("Drake: %d rollouts in %.1f s; waiting for Newton", len(drake_results), drake_wall)
+            returncode = newton.wait()
+        except BaseException:
+            newton.kill()
+            raise
+    newton_wall = time.perf_counter() - wall
+    if returncode != 0 or not newton_json.is_file():
+        tail = "\n".join(newton_log.read_text().splitlines()[-20:])
+        print(f"error: the Newton run failed (exit {returncode}): {' '.join(command)}\n{tail}", file=sys.stderr)
+        return 2 if returncode == 2 else 1
+    played = json.loads(newton_json.read_text())
+
+    drake_records = [{"simulator": "drake", **r.to_dict()} for r in drake_results]
+    for record in drake_records:
+        record.pop("trace", None)
+    newton_records = played["records"]
+    report = {
+        "format": FORMAT,
+        "version": VERSION,
+        "policy": policy.summary,
+        "settings": {"seeds": args.seeds, "duration": args.duration, "controllers": names, "level": 0,
+                     "command_range": list(command_range), "command_range_source": range_source,
+                     "max_tilt": args.max_tilt, "min_base_height": min_height, "drake_dt": cfg.dt,
+                     "newton_dt": played["settings"]["dt"], "newton_decimation": played["settings"]["decimation"],
+                     "newton_command": command},
+        "commands_match": _schedules_match(drake_records, newton_records),
+        "comparison": compare(drake_records, newton_records),
+        "drake": {"records": drake_records},
+        "newton": {"records": newton_records, "device": played.get("device"),
+                   "performance": played.get("performance")},
+        "performance": {"drake_wall_s": drake_wall, "newton_wall_s": newton_wall, "drake_jobs": jobs,
+                        "cores": len(os.sched_getaffinity(0))},
+    }
+    if not report["commands_match"]:
+        log.warning("the two simulators did not follow the same command schedules; see sim2sim.json")
+    paths = write_outputs(out, report)
+    print(paths["md"].read_text().split("\n![")[0].rstrip())
+    print(f"\nsim2sim: {paths['json']}  {paths['md']}  {paths['png']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
