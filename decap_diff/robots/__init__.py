@@ -14,9 +14,10 @@ ASSET_ROOT = Path(__file__).resolve().parents[2] / "assets"
 
 
 def _registry() -> dict[str, Callable[[], RobotSpec]]:
-    from decap_diff.robots import go1
+    from decap_diff.robots import cassie, daisy, go1
 
-    return {"go1": go1.go1, "go1_decap": go1.go1_decap}
+    return {"go1": go1.go1, "go1_decap": go1.go1_decap, "cassie_decap": cassie.cassie_decap,
+            "daisy": daisy.daisy, "daisy_decap": daisy.daisy_decap}
 
 
 def robot_names() -> list[str]:

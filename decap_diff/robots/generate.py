@@ -18,7 +18,7 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 from decap_diff.robots import asset_path, get_spec, robot_names
-from decap_diff.robots.spec import Joint, RobotSpec, Shape, link_poses, rpy_to_matrix
+from decap_diff.robots.spec import Joint, RobotSpec, Shape, link_poses, matrix_to_rpy, rpy_to_matrix
 
 _DEG = 180.0 / math.pi
 
@@ -258,11 +258,8 @@ def sdf_text(spec: RobotSpec) -> str:
 
 
 def _rpy(rot: np.ndarray) -> tuple[float, float, float]:
-    """Fixed-axis roll-pitch-yaw of a rotation matrix (inverse of ``rpy_to_matrix`` away from pitch ±pi/2)."""
-    pitch = math.asin(max(-1.0, min(1.0, -rot[2, 0])))
-    roll = math.atan2(rot[2, 1], rot[2, 2])
-    yaw = math.atan2(rot[1, 0], rot[0, 0])
-    return tuple(0.0 if abs(a) < 1e-15 else a for a in (roll, pitch, yaw))
+    """Fixed-axis roll-pitch-yaw of a rotation matrix (inverse of ``rpy_to_matrix``, also at pitch ±pi/2)."""
+    return tuple(0.0 if abs(a) < 1e-15 else a for a in matrix_to_rpy(rot))
 
 
 def _sdf_collision(name: str, shape: Shape, friction: float) -> list[str]:

@@ -307,6 +307,21 @@ def rpy_to_matrix(rpy: Vec3) -> np.ndarray:
     )
 
 
+def matrix_to_rpy(rot: np.ndarray) -> tuple[float, float, float]:
+    """Fixed-axis roll-pitch-yaw of a rotation matrix (inverse of :func:`rpy_to_matrix`).
+
+    Pitch comes from ``atan2`` (not ``asin``), so it stays accurate near ±pi/2; exactly there (gimbal lock) only
+    roll ∓ yaw is defined and yaw is taken as 0. Frames rotated by a right angle (Cassie's leg frames) hit this.
+    """
+    cos_pitch = math.hypot(rot[0, 0], rot[1, 0])
+    pitch = math.atan2(-rot[2, 0], cos_pitch)
+    if cos_pitch > 1e-9:
+        return math.atan2(rot[2, 1], rot[2, 2]), pitch, math.atan2(rot[1, 0], rot[0, 0])
+    # R[0,1] = sin(roll - yaw) and R[1,1] = cos(roll - yaw) at pitch +pi/2; -sin(roll + yaw), cos(roll + yaw) at -pi/2.
+    sin_pitch = math.copysign(1.0, -rot[2, 0])
+    return math.atan2(sin_pitch * rot[0, 1], rot[1, 1]), pitch, 0.0
+
+
 def axis_angle_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
     """Rotation matrix of ``angle`` [rad] about unit ``axis`` (Rodrigues)."""
     x, y, z = axis
