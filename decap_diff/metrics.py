@@ -14,8 +14,40 @@ from typing import Any
 
 import numpy as np
 
-MIN_BASE_HEIGHT_FRACTION = 0.4
-"""Default fall threshold on the base height above the ground, as a fraction of the robot's spawn height."""
+
+def collapse_height(spec: Any) -> float:
+    """Default fall threshold on the base height above the ground [m]: the height at which the level base's
+    collision shapes reach the ground (Go1: the trunk box's half height, 0.057 m).
+
+    Why geometry and not a share of the stance height: the trained env ends an episode on termination-link
+    contact and tilt only, never on height, so a policy may learn to walk with its base low; the ``go1_decap`` H100
+    position policy walks upright with the base at 0.08-0.12 m, and a threshold of 0.4 x its spawn height
+    (0.136 m) called all its rollouts falls in Newton and Drake alike. Below this height the base lies on the
+    ground whatever the gait; how low a gait runs is reported (``base_height_mean``, ``base_height_min``).
+
+    Args:
+        spec: A :class:`decap_diff.robots.spec.RobotSpec` (its base link's collision shapes).
+
+    Returns:
+        The depth of the base's lowest collision point below the base origin, >= 0; 0 (no height test) for a base
+        without collision shapes.
+    """
+    depth = 0.0
+    for shape in spec.link(spec.base).shapes:
+        z, size = float(shape.pos[2]), [float(v) for v in shape.size]
+        if shape.kind == "box":
+            half = size[2] / 2.0
+        elif shape.kind == "sphere":
+            half = size[0]
+        elif shape.kind in ("capsule", "cylinder"):
+            radius, length = size[0], size[1]
+            along = length / 2.0 + (radius if shape.kind == "capsule" else 0.0)
+            half = along if shape.axis == "z" else radius
+        else:
+            raise ValueError(f"{spec.name}: unknown shape kind {shape.kind!r} on base link {spec.base!r}")
+        depth = max(depth, half - z)
+    return depth
+
 
 AGGREGATE_FIELDS: dict[str, tuple[str, str]] = {
     "lin_vel_error_rms": ("mean", "m/s"),
@@ -31,6 +63,8 @@ AGGREGATE_FIELDS: dict[str, tuple[str, str]] = {
     "power_mean": ("mean", "W"),
     "survival_time": ("mean", "s"),
     "distance": ("mean", "m"),
+    "base_height_mean": ("mean", "m"),
+    "base_height_min": ("min", "m"),
 }
 """Rollout metric -> (how seeds are combined, unit) in the aggregates (``<metric>_<how>``)."""
 
@@ -125,7 +159,7 @@ def rollout_metrics(samples: RolloutSamples, torque_limits: np.ndarray, feet: Se
         ``yaw_rate_error_rms`` [rad/s], ``torque_abs_mean``/``torque_rms``/``torque_max`` [N·m] over joints and
         time, ``torque_limit_fraction`` (share of samples with any joint at its limit), ``power_mean`` [W]
         (Σ_j |τ_j q̇_j|), ``foot_contact_fraction`` {foot: share}, ``distance`` [m] (base xy travel from the
-        start), ``base_height_mean`` [m] above the ground, ``samples``.
+        start), ``base_height_mean`` and ``base_height_min`` [m] above the ground, ``samples``.
     """
     n = len(samples.time)
     if n == 0:
@@ -163,6 +197,7 @@ def rollout_metrics(samples: RolloutSamples, torque_limits: np.ndarray, feet: Se
         "foot_contact_fraction": {foot: float(v) for foot, v in zip(feet, feet_contact.mean(axis=0), strict=True)},
         "distance": float(np.linalg.norm(position[-1, :2] - position[0, :2])),
         "base_height_mean": float(np.mean(np.asarray(samples.height, dtype=float))),
+        "base_height_min": float(np.min(np.asarray(samples.height, dtype=float))),
         "samples": n,
     }
 
@@ -180,7 +215,7 @@ def aggregate(records: Sequence[Any]) -> list[dict[str, Any]]:
 
     Returns:
         One row per group: ``controller``, ``level``, ``rollouts``, ``falls``, ``fall_rate``, ``fall_reasons``
-        {reason: count}, ``<metric>_mean`` / ``<metric>_max`` for :data:`AGGREGATE_FIELDS` and
+        {reason: count}, ``<metric>_mean`` / ``_max`` / ``_min`` for :data:`AGGREGATE_FIELDS` and
         ``foot_contact_fraction_mean`` {foot: share}.
     """
     groups: dict[tuple[str, int], list[Mapping[str, Any]]] = {}
@@ -202,7 +237,7 @@ def aggregate(records: Sequence[Any]) -> list[dict[str, Any]]:
             if not values:
                 row[f"{name}_{how}"] = None
             else:
-                row[f"{name}_{how}"] = float(np.mean(values) if how == "mean" else np.max(values))
+                row[f"{name}_{how}"] = float({"mean": np.mean, "max": np.max, "min": np.min}[how](values))
         feet = [m["foot_contact_fraction"] for m in metrics if "foot_contact_fraction" in m]
         row["foot_contact_fraction_mean"] = ({foot: float(np.mean([f[foot] for f in feet])) for foot in feet[0]}
                                              if feet else None)

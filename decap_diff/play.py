@@ -54,9 +54,9 @@ from decap_diff.commands import (
     training_command_range,
 )
 from decap_diff.metrics import (
-    MIN_BASE_HEIGHT_FRACTION,
     RolloutSamples,
     aggregate,
+    collapse_height,
     fall_reason,
     roll_pitch_yaw,
     rollout_metrics,
@@ -101,7 +101,8 @@ class PlayCfg:
         command_range: Largest |v_x| [m/s], |v_y| [m/s], |ω_z| [rad/s] of the commands; ``None``: the bundle's
             training ranges (as the Drake report takes them), else :data:`DEFAULT_COMMAND_RANGE`.
         max_tilt: |roll| or |pitch| beyond this is a fall [rad].
-        min_base_height: A base height below this is a fall [m]; ``None``: 0.4 x the spec's spawn height.
+        min_base_height: A base height below this is a fall [m]; ``None``: where the level base's
+            collision shapes reach the ground (:func:`decap_diff.metrics.collapse_height`).
         graph: Capture the physics substeps in a graph (``False`` steps them eagerly; for debugging and tests).
     """
 
@@ -411,8 +412,7 @@ def run_controller(bundle: PolicyBundle, controller: str, cfg: PlayCfg, recorder
     command_range, _ = command_range_of(bundle, cfg.command_range)
     seeds = cfg.seeds
     schedules = [command_schedule(s, cfg.duration, command_range) for s in seeds]
-    min_height = cfg.min_base_height if cfg.min_base_height is not None else \
-        MIN_BASE_HEIGHT_FRACTION * spec.spawn_height
+    min_height = cfg.min_base_height if cfg.min_base_height is not None else collapse_height(spec)
     com_b = torch.as_tensor(spec.link(spec.base).inertial.com, dtype=torch.float32, device=dev)
     if recorder is not None:
         recorder.begin(controller, spec, env.terrain, env.layout.body_names, schedules[0], seeds[0])
@@ -702,8 +702,7 @@ def play(bundle: PolicyBundle, controllers: Sequence[str], cfg: PlayCfg, source:
         if recorder is not None:
             recorder.finish()
     records = [r for run in runs for r in run.records]
-    min_height = cfg.min_base_height if cfg.min_base_height is not None else \
-        MIN_BASE_HEIGHT_FRACTION * spec.spawn_height
+    min_height = cfg.min_base_height if cfg.min_base_height is not None else collapse_height(spec)
     return {
         "format": FORMAT,
         "version": VERSION,
@@ -813,7 +812,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-tilt", type=_positive(float), default=1.0, help="fall at |roll| or |pitch| above "
                         "this [rad] (1.0)")
     parser.add_argument("--min-base-height", type=_positive(float), default=None,
-                        help="fall at a base height below this [m] (default: 0.4 x the spec's spawn height)")
+                        help="fall at a base height below this [m] (default: where the level base's collision "
+                        "shapes reach the ground)")
     parser.add_argument("-q", "--quiet", action="store_true", help="only errors on stderr")
     return parser
 

@@ -316,6 +316,49 @@ def test_torque_controller_stands_with_a_pd_written_as_a_torque_network(tmp_path
     assert metrics["base_height_mean"] > 0.2 and metrics["pitch_max"] < 0.2
 
 
+def _crouch_bundle(thigh: float, calf: float, rate: float = 0.05) -> PolicyBundle:
+    """A position network that eases from the default pose into a crouch (``thigh``, ``calf`` [rad] added on every
+    leg): a_t = (1 − rate)·a_{t−1} + rate·a_crouch, read from its own ``last_action`` (ELU kept linear by an offset),
+    so the drop from the spawn height does not slam the trunk down."""
+    bundle = _bundle(zero=True)
+    crouch = np.array([{"hip": 0.0, "thigh": thigh, "calf": calf}[n.split("_")[1]] for n in JOINTS]) / 0.25
+    arch, offset, start = _arch([12, 12]), 50.0, OBS_DIM - 12  # last_action is the last term of LAYOUT
+    actor = build_actor(arch)
+    with torch.no_grad():
+        first = torch.zeros(12, OBS_DIM)
+        first[:, start:] = torch.eye(12)
+        actor.mlp[0].weight.copy_(first)
+        actor.mlp[0].bias.fill_(offset)
+        actor.mlp[2].weight.copy_(torch.eye(12))
+        actor.mlp[2].bias.zero_()
+        actor.mlp[4].weight.copy_((1.0 - rate) * torch.eye(12))
+        actor.mlp[4].bias.copy_(torch.as_tensor(rate * crouch - (1.0 - rate) * offset, dtype=torch.float32))
+    bundle.networks["position"] = NetworkSpec(arch, actor.state_dict(), "position", 0.25,
+                                              bundle.networks["position"].pd_gains)
+    return bundle
+
+
+def test_a_low_stance_is_no_fall_but_the_trunk_on_the_ground_is(tmp_path):
+    """Crouching (thighs +0.6, calves −0.8 rad) the Go1 stands upright with its base at 0.11-0.12 m: no fall.
+
+    The trained env never ends an episode on base height (only termination-link contact and tilt), and the
+    go1_decap H100 position policy walks upright with its base at 0.08-0.12 m. The old default threshold, 0.4 x
+    the spawn height (0.136 m), called every rollout of that policy a fall, in Drake and Newton alike; the default is
+    now the height where the level trunk box reaches the ground (its half height, 0.057 m). A deeper crouch that
+    puts the trunk on the ground is still a fall.
+    """
+    spec = get_spec("go1")
+    save_bundle(_crouch_bundle(0.6, -0.8), tmp_path / "crouch.pt")
+    metrics = run_rollout(load_policy(tmp_path / "crouch.pt"), "position", 0, 0, RolloutCfg(duration=2.0)).metrics
+    assert not metrics["fell"], metrics
+    assert RolloutCfg().base_height_threshold(spec) == pytest.approx(0.114 / 2)
+    assert 0.08 < metrics["base_height_min"] < 0.4 * spec.spawn_height  # measured 0.111 m
+    assert metrics["pitch_max"] < 0.2  # 0.12 rad
+    save_bundle(_crouch_bundle(1.0, -1.2), tmp_path / "flat_out.pt")
+    metrics = run_rollout(load_policy(tmp_path / "flat_out.pt"), "position", 0, 0, RolloutCfg(duration=2.0)).metrics
+    assert metrics["fell"] and metrics["fall_reason"] == "contact:trunk", metrics
+
+
 # --- rollouts, reports, determinism ---------------------------------------------------------------------------
 
 

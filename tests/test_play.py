@@ -29,7 +29,7 @@ TORQUE_SCALE, POSITION_SCALE = 8.0, 0.25
 METRIC_KEYS = {"fell", "fall_reason", "fall_time", "survival_time", "roll_rms", "roll_max", "pitch_rms", "pitch_max",
                "lin_vel_error_rms", "yaw_rate_error_rms", "torque_abs_mean", "torque_rms", "torque_max",
                "torque_limit_fraction", "power_mean", "foot_contact_fraction", "distance", "base_height_mean",
-               "samples"}
+               "base_height_min", "samples"}
 
 
 def _quiet_warp() -> None:
@@ -173,6 +173,42 @@ def test_policy_observation_is_the_envs(obs_layout, tiny_path):
         obs = policy_observation(env, bundle)
         torch.testing.assert_close(obs, env.obs_policy)
         env.step(actor(obs))
+
+
+def test_a_low_stance_is_no_fall_in_newton(obs_layout):
+    """Crouching (thighs +0.6, calves −0.8 rad) the Go1 stands upright with its base near 0.11 m: no fall.
+
+    The env it was trained in never ends an episode on base height; the go1_decap H100 position policy walks with
+    its base at 0.08-0.12 m, which the old default (0.4 x spawn height, 0.136 m) called a fall at about 1 s in
+    every rollout. The default threshold is now where the level trunk reaches the ground (0.057 m). The network
+    eases into the crouch, a_t = (1 − r)·a_{t−1} + r·a_crouch from its own ``last_action`` (ELU kept linear by an
+    offset), so the drop from the spawn height does not slam the trunk down.
+    """
+    from decap_diff.play import PlayCfg, run_controller
+
+    _quiet_warp()
+    rate, offset = 0.05, 50.0
+    crouch = np.array([{"hip": 0.0, "thigh": 0.6, "calf": -0.8}[n.split("_")[1]] for n in SPEC.joint_names])
+    bundle = _bundle(obs_layout)
+    dim = sum(term.dim for term in obs_layout)
+    start = sum(term.dim for term in obs_layout[:[term.name for term in obs_layout].index("last_action")])
+    arch = {"type": "mlp", "input_dim": dim, "output_dim": 12, "hidden_dims": [12, 12], "activation": "elu",
+            "obs_normalization": False}
+    actor = build_actor(arch)
+    with torch.no_grad():
+        actor.mlp[0].weight.zero_()
+        actor.mlp[0].weight[:, start:start + 12] = torch.eye(12)
+        actor.mlp[0].bias.fill_(offset)
+        actor.mlp[2].weight.copy_(torch.eye(12))
+        actor.mlp[2].bias.zero_()
+        actor.mlp[4].weight.copy_((1.0 - rate) * torch.eye(12))
+        actor.mlp[4].bias.copy_(torch.as_tensor(rate * crouch / POSITION_SCALE - (1.0 - rate) * offset))
+    bundle.networks["position"] = NetworkSpec(arch, actor.state_dict(), "position", POSITION_SCALE,
+                                              bundle.networks["position"].pd_gains)
+    metrics = run_controller(bundle, "position", PlayCfg(duration=2.0, device="cpu")).records[0]["metrics"]
+    assert not metrics["fell"], metrics
+    assert 0.08 < metrics["base_height_min"] < 0.4 * SPEC.spawn_height, metrics  # measured 0.111 m
+    assert metrics["pitch_max"] < 0.2, metrics  # 0.13 rad
 
 
 # --- the deployment torque laws -----------------------------------------------------------------------------------

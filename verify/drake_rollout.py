@@ -73,6 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--command-range", type=_command_range, default=None,
                         help="largest |v_x| [m/s], |v_y| [m/s], |ω_z| [rad/s] of the commands, e.g. 0.5,0.25,0.5 "
                         "(default: the training ranges in the bundle's config, else 0.5,0.25,0.5)")
+    parser.add_argument("--max-tilt", type=_positive(float), default=1.0, help="fall at |roll| or |pitch| above "
+                        "this [rad] (1.0)")
+    parser.add_argument("--min-base-height", type=_positive(float), default=None,
+                        help="fall at a base height below this [m] (default: where the level base's collision "
+                        "shapes reach the ground)")
     parser.add_argument("--rerun", help="write a rerun recording (.rrd) of one rollout: the assisted controller "
                         "(else the first), the highest level, the first seed")
     parser.add_argument("--jobs", type=_positive(int), default=None, help="worker processes (default: cores)")
@@ -119,7 +124,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             command_range, range_source = RolloutCfg.command_range, "default"
         cfg = RolloutCfg(duration=args.duration, dt=args.dt, terrain_kind=args.terrain, terrain_size=args.terrain_size,
-                         command_range=tuple(command_range))
+                         command_range=tuple(command_range), max_tilt=args.max_tilt,
+                         min_base_height=args.min_base_height)
         # Build each controller's plant once here so that a joint or gain problem stops before the sweep.
         decimation = policy.control_dt / cfg.dt
         if abs(decimation - round(decimation)) > 1e-6 or round(decimation) < 1:

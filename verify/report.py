@@ -119,14 +119,15 @@ def markdown(report: Mapping[str, Any]) -> str:
         f"|pitch| > {settings['max_tilt']} rad, or base height < {settings['min_base_height']:.3f} m",
         "",
         "| controller | level | falls | survived [s] | v err [m/s] | ω err [rad/s] | roll RMS [rad] | "
-        "pitch RMS [rad] | mean abs τ [N·m] | max τ [N·m] | at limit | power [W] |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "pitch RMS [rad] | base height mean / min [m] | mean abs τ [N·m] | max τ [N·m] | at limit | power [W] |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for row in report["aggregates"]:
         lines.append(
             f"| {row['controller']} | {row['level']} | {row['falls']}/{row['rollouts']} | "
             f"{_fmt(row['survival_time_mean'], 2)} | {_fmt(row['lin_vel_error_rms_mean'])} | "
             f"{_fmt(row['yaw_rate_error_rms_mean'])} | {_fmt(row['roll_rms_mean'])} | {_fmt(row['pitch_rms_mean'])} | "
+            f"{_fmt(row.get('base_height_mean_mean'))} / {_fmt(row.get('base_height_min_min'))} | "
             f"{_fmt(row['torque_abs_mean_mean'], 2)} | {_fmt(row['torque_max_max'], 2)} | "
             f"{_percent(row['torque_limit_fraction_mean'])} | {_fmt(row['power_mean_mean'], 1)} |"
         )

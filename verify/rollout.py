@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 
 from decap_diff.commands import DEFAULT_COMMAND_RANGE, CommandSegment, command_at, command_schedule  # noqa: F401
-from decap_diff.metrics import MIN_BASE_HEIGHT_FRACTION, rollout_metrics
 from decap_diff.metrics import RolloutSamples as _Samples
+from decap_diff.metrics import collapse_height, rollout_metrics
 from decap_diff.metrics import fall_reason as _shared_fall_reason
 from decap_diff.robots import get_spec
 from decap_diff.robots.spec import RobotSpec
@@ -65,7 +65,7 @@ class RolloutCfg:
             :func:`verify.policy.training_command_range`).
         max_tilt: Roll or pitch beyond this is a fall [rad].
         min_base_height: Base height above the ground under it below which the robot has fallen [m]; ``None``:
-            0.4 x the spec's spawn height.
+            where the level base's collision shapes reach the ground (:func:`decap_diff.metrics.collapse_height`).
         keep_trace: Keep the per-step traces (time, attitude, velocities, commands) in the result.
     """
 
@@ -83,7 +83,7 @@ class RolloutCfg:
         """Base height above the ground below which the robot has fallen [m] (see ``min_base_height``)."""
         if self.min_base_height is not None:
             return self.min_base_height
-        return MIN_BASE_HEIGHT_FRACTION * spec.spawn_height
+        return collapse_height(spec)
 
     def terrain_side(self) -> float:
         """Side of the square terrain grid [m] (see ``terrain_size``)."""

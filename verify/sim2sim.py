@@ -56,6 +56,8 @@ COMPARED: dict[str, tuple[str, str, str]] = {
     "torque_max_max": ("max |τ|", "N·m", "{:.1f}"),
     "power_mean_mean": ("power", "W", "{:.1f}"),
     "distance_mean": ("distance", "m", "{:.2f}"),
+    "base_height_mean_mean": ("base height mean", "m", "{:.3f}"),
+    "base_height_min_min": ("base height min", "m", "{:.3f}"),
 }
 """Aggregate -> (label, unit, format) compared side by side, in table order."""
 
@@ -303,7 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-tilt", type=_positive(float), default=1.0, help="fall at |roll| or |pitch| above "
                         "this [rad] (1.0)")
     parser.add_argument("--min-base-height", type=_positive(float), default=None,
-                        help="fall at a base height below this [m] (default: 0.4 x the spec's spawn height)")
+                        help="fall at a base height below this [m] (default: where the level base's collision "
+                        "shapes reach the ground)")
     parser.add_argument("--jobs", type=_positive(int), default=None,
                         help="Drake worker processes (default: cores − 1, the Newton run takes one)")
     parser.add_argument("-q", "--quiet", action="store_true", help="only errors on stderr")
