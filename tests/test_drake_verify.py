@@ -359,6 +359,26 @@ def test_a_low_stance_is_no_fall_but_the_trunk_on_the_ground_is(tmp_path):
     assert metrics["fell"] and metrics["fall_reason"] == "contact:trunk", metrics
 
 
+def test_the_twin_takes_the_training_armature_floor(tmp_path):
+    """A bundle trained with ``sim.min_armature`` (go1_decap's 0.005 kg·m² floor) gets the same floor in Drake:
+    reflected inertia max(spec armature, floor) per joint, as Newton's model builder applies it."""
+    spec = get_spec("go1")
+    armature = {j.name: j.armature for j in spec.actuated_joints}
+    for floor in (0.005, None):
+        bundle = _bundle(zero=True)
+        bundle.config = {} if floor is None else {"sim": {"min_armature": floor}}
+        save_bundle(bundle, tmp_path / "armature.pt")
+        policy = load_policy(tmp_path / "armature.pt")
+        twin = build_rollout_plant(policy, Controller(policy, "position"), None, 0.002).twin
+        for name in JOINTS:
+            joint = twin.plant.GetJointByName(name, twin.robot)
+            actuator = next(twin.plant.get_joint_actuator(i) for i in twin.plant.GetJointActuatorIndices()
+                            if twin.plant.get_joint_actuator(i).joint().index() == joint.index())
+            want = armature[name] if floor is None else max(armature[name], floor)
+            assert actuator.default_reflected_inertia() == pytest.approx(want, rel=1e-12), name
+        assert policy.summary["min_armature"] == (floor or 0.0)  # recorded in report.json
+
+
 # --- rollouts, reports, determinism ---------------------------------------------------------------------------
 
 

@@ -39,7 +39,7 @@ class DrakeTwin:
 
 def build_twin(spec: RobotSpec, dt: float = 0.002, terrain=None, ground: bool = True,
                pd_gains: Mapping[str, tuple[float, float]] | None = None,
-               effort_limits: Mapping[str, float] | None = None) -> DrakeTwin:
+               effort_limits: Mapping[str, float] | None = None, min_armature: float = 0.0) -> DrakeTwin:
     """A Drake plant of ``spec`` (its committed SDF) on a ground half-space or on ``terrain`` boxes.
 
     Args:
@@ -52,6 +52,8 @@ def build_twin(spec: RobotSpec, dt: float = 0.002, terrain=None, ground: bool = 
             (pure feed-forward actuation). Joints not named keep the SDF's gains.
         effort_limits: Joint name -> actuator effort limit [N·m], replacing the SDF's; Drake clamps the total
             actuation (feed-forward plus PD) of every actuator to it at each step.
+        min_armature: Lower bound on every actuated joint's reflected rotor inertia (armature) [kg·m²], as
+            ``decap_diff.sim.model.SimCfg.min_armature`` bounds Newton's: ``max(spec armature, min_armature)``.
     """
     from pydrake.geometry import AddContactMaterial, HalfSpace, ProximityProperties
     from pydrake.math import RigidTransform
@@ -82,6 +84,12 @@ def build_twin(spec: RobotSpec, dt: float = 0.002, terrain=None, ground: bool = 
         plant.get_mutable_joint_actuator(_actuator_index_of(plant, robot, name, spec)).set_controller_gains(gains)
     for name, limit in (effort_limits or {}).items():
         plant.get_mutable_joint_actuator(_actuator_index_of(plant, robot, name, spec)).set_effort_limit(float(limit))
+    if min_armature > 0:
+        for name in spec.joint_names:
+            actuator = plant.get_mutable_joint_actuator(_actuator_index_of(plant, robot, name, spec))
+            if actuator.default_reflected_inertia() < min_armature:
+                # reflected inertia = rotor inertia x gear ratio²; the SDF's gear ratio stays
+                actuator.set_default_rotor_inertia(min_armature / actuator.default_gear_ratio() ** 2)
     plant.Finalize()
     diagram = builder.Build()
 

@@ -20,6 +20,7 @@ Sidecar (YAML or JSON; the names and meanings of a bundle's fields)::
     torque_limits: [23.7, ...]                   # optional [N·m], default the robot's effort limits
     deployment_gains: {kp: 5.0, kd: 0.5}         # optional, for the assisted controller (scalars broadcast)
     command_range: [0.5, 0.25, 0.5]              # optional: largest |v_x| [m/s], |v_y| [m/s], |ω_z| [rad/s] trained
+    min_armature: 0.005                          # optional [kg·m²]: armature floor of the training sim (default 0)
     # one network (the POLICY file itself):
     action: {type: position, scale: 0.25}        # type torque | position
     pd_gains: {kp: 20.0, kd: 0.5}                # position networks: the PD they were trained with
@@ -121,6 +122,9 @@ class DeployPolicy:
         networks: ``"torque"`` and/or ``"position"``.
         deployment_gains: Low-gain PD of the assisted controller, or ``None``.
         command_range: Largest |v_x| [m/s], |v_y| [m/s], |ω_z| [rad/s] the policy was trained for, if known.
+        min_armature: Lower bound on every actuated joint's armature (reflected rotor inertia) the policy was
+            trained with [kg·m²] (a bundle's ``config.sim.min_armature``; 0: the robot's own figures). The Drake
+            twin applies the same floor, so both simulators integrate the dynamics the policy was trained on.
         summary: Plain-data description for the report.
     """
 
@@ -137,6 +141,7 @@ class DeployPolicy:
     networks: dict[str, DeployNetwork]
     deployment_gains: Gains | None = None
     command_range: tuple[float, float, float] | None = None
+    min_armature: float = 0.0
     summary: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -244,6 +249,7 @@ def _from_bundle(bundle: PolicyBundle, source: str) -> DeployPolicy:
         "deployment_gains": None if bundle.deployment_gains is None else bundle.deployment_gains.to_dict(),
         "prior": None if bundle.prior is None else {"schedule": bundle.prior.schedule, "weight": bundle.prior.weight,
                                                     "step": bundle.prior.step},
+        "min_armature": _bundle_min_armature(bundle, source),
         "git_commit": bundle.git_commit,
         "created": bundle.created,
     }
@@ -261,8 +267,22 @@ def _from_bundle(bundle: PolicyBundle, source: str) -> DeployPolicy:
         networks=networks,
         deployment_gains=bundle.deployment_gains,
         command_range=training_command_range(bundle.config, torque="torque" in bundle.networks),
+        min_armature=summary["min_armature"],
         summary=summary,
     )
+
+
+def _bundle_min_armature(bundle: PolicyBundle, source: str) -> float:
+    """The armature floor of the bundle's training sim (``config.sim.min_armature``) [kg·m²]; 0 when absent (bundles
+    from before the floor existed were trained on the robot's own armature)."""
+    sim = bundle.config.get("sim") if isinstance(bundle.config, Mapping) else None
+    value = sim.get("min_armature") if isinstance(sim, Mapping) else None
+    if value is None:
+        return 0.0
+    value = _number(value, f"{source}: config.sim.min_armature")
+    if value < 0:
+        raise BundleError(f"{source}: config.sim.min_armature is {value}, expected >= 0 [kg·m²]")
+    return value
 
 
 def _torch_forward(module: torch.nn.Module) -> Callable[[np.ndarray], np.ndarray]:
@@ -322,7 +342,8 @@ def load_sidecar_policy(path: Path, sidecar: Path) -> DeployPolicy:
         raise BundleError(f"{where}: {message}")
 
     known = {"robot", "joint_names", "default_joint_pos", "control_dt", "obs_layout", "obs_clip", "action_clip",
-             "torque_limits", "deployment_gains", "action", "pd_gains", "networks", "command_range", "notes"}
+             "torque_limits", "deployment_gains", "action", "pd_gains", "networks", "command_range", "min_armature",
+             "notes"}
     unknown = sorted(set(raw) - known)
     if unknown:
         fail(f"unknown keys {unknown}; valid keys {sorted(known)}")
@@ -355,6 +376,11 @@ def load_sidecar_policy(path: Path, sidecar: Path) -> DeployPolicy:
     command_range = None
     if raw.get("command_range") is not None:
         command_range = tuple(_floats(raw["command_range"], f"{where}: command_range", 3, positive=True))
+    min_armature = 0.0
+    if raw.get("min_armature") is not None:
+        min_armature = _number(raw["min_armature"], f"{where}: min_armature")
+        if min_armature < 0:
+            fail(f"min_armature is {min_armature}, expected >= 0 [kg·m²]")
     deployment = None
     if raw.get("deployment_gains") is not None:
         deployment = _gains(raw["deployment_gains"], f"{where}: deployment_gains", count)
@@ -407,6 +433,7 @@ def load_sidecar_policy(path: Path, sidecar: Path) -> DeployPolicy:
                             "pd_gains": None if net.pd_gains is None else net.pd_gains.to_dict()}
                      for name, net in networks.items()},
         "deployment_gains": None if deployment is None else deployment.to_dict(),
+        "min_armature": min_armature,
         "notes": raw.get("notes"),
     }
     if torque_limits is None:
@@ -430,6 +457,7 @@ def load_sidecar_policy(path: Path, sidecar: Path) -> DeployPolicy:
         networks=networks,
         deployment_gains=deployment,
         command_range=command_range,
+        min_armature=min_armature,
         summary=summary,
     )
 

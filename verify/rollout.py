@@ -246,7 +246,8 @@ def _quiet_half_space_warning() -> None:
 
 def build_rollout_plant(policy: DeployPolicy, controller: Controller, terrain: Terrain | None, dt: float,
                         ) -> RolloutPlant:
-    """The robot's Drake twin with the controller's PD gains and the torque limits, on ``terrain``.
+    """The robot's Drake twin with the controller's PD gains, the torque limits and the policy's training armature
+    floor (``policy.min_armature``), on ``terrain``.
 
     Torque limits are the smaller of the policy's and the robot's effort limits (the robot's motors cannot exceed
     theirs; a policy trained with lower limits is held to those).
@@ -263,7 +264,8 @@ def build_rollout_plant(policy: DeployPolicy, controller: Controller, terrain: T
     limits = np.minimum(policy.torque_limits, [effort[n] for n in policy.joint_names])
     gains = {name: (float(kp[i]), float(kd[i])) for i, name in enumerate(policy.joint_names)}
     twin = build_twin(spec, dt=dt, terrain=terrain, pd_gains=gains,
-                      effort_limits=dict(zip(policy.joint_names, limits.tolist(), strict=True)))
+                      effort_limits=dict(zip(policy.joint_names, limits.tolist(), strict=True)),
+                      min_armature=policy.min_armature)
     plant = twin.plant
     missing = [n for n in policy.joint_names if not plant.HasJointNamed(n, twin.robot)]
     if missing:
