@@ -25,6 +25,8 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--robot", default="go1_decap")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--tiny", action="store_true", help="CPU smoke test: 2 worlds, 2 iterations per stage")
+    p.add_argument("--shared", default="", help="start every torque stage from this finished run's position stage "
+                   "and imitation data (default: train one under runs/)")
     p.add_argument("extra", nargs="*", help="extra Hydra overrides for every run")
     return p
 
@@ -54,6 +56,23 @@ def train(run_dir: Path, overrides: list[str], tiny: bool) -> dict:
     if summary is None:
         raise RuntimeError(f"{run_dir}: training ended without a torque-stage summary")
     return summary
+
+
+def shared_stage(args: argparse.Namespace, out: Path, name: str, common: list[str]) -> list[str]:
+    """Overrides that start a torque stage from the shared position stage and imitation data set.
+
+    The shared run is ``--shared`` (any finished pipeline run, e.g. another experiment's) or one trained (or
+    resumed) here in ``out/runs/<name>``.
+    """
+    if args.shared:
+        shared = Path(args.shared)
+        missing = [f for f in ("imitation.npz", "position/checkpoint.pt") if not (shared / f).exists()]
+        if missing:
+            raise SystemExit(f"error: --shared {shared}: missing {', '.join(missing)} (a finished pipeline run)")
+    else:
+        shared = out / "runs" / name
+        train(shared, [*common, "prior=exponential"], args.tiny)
+    return [f"imitation={shared / 'imitation.npz'}", f"position_policy={shared / 'position' / 'checkpoint.pt'}"]
 
 
 def torque_row(summary: dict) -> dict:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import parser, torque_row, train, write_csv  # noqa: E402
+from common import parser, shared_stage, torque_row, train, write_csv  # noqa: E402
 from tb_curves import read_scalars  # noqa: E402
 
 METHODS = {"decap": "exponential", "imitation_only": "none"}
@@ -28,15 +28,13 @@ def main() -> int:
     args = parser(__doc__.split("\n")[0]).parse_args()
     out = Path(args.out) if args.out else Path(__file__).parent
     common = [f"robot={args.robot}", *args.extra]
-    shared = out / "runs" / f"{args.robot}_shared"
-    train(shared, [*common, "prior=exponential"], args.tiny)
+    start = shared_stage(args, out, f"{args.robot}_shared", common)
     finals, curves = [], {}
     for method, prior in METHODS.items():
         for seed in range(args.seeds):
             run_dir = out / "runs" / f"{args.robot}_{method}_s{seed}"
-            summary = train(run_dir, [*common, "stage=torque", f"prior={prior}", f"train.seed={seed}",
-                                      f"imitation={shared / 'imitation.npz'}",
-                                      f"position_policy={shared / 'position' / 'checkpoint.pt'}"], args.tiny)
+            summary = train(run_dir, [*common, "stage=torque", f"prior={prior}", f"train.seed={seed}", *start],
+                            args.tiny)
             finals.append({"method": method, "seed": seed, **torque_row(summary)})
             curves[(method, seed)] = read_scalars(run_dir).get("torque", {})
     rows = []

@@ -16,26 +16,32 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import parser, torque_row, train, write_csv  # noqa: E402
+from common import parser, shared_stage, torque_row, train, write_csv  # noqa: E402
 
 SCALES = (0.1, 0.5, 1.0, 5.0, 10.0)
 PRIORS = ("exponential", "none")
 
 
 def main() -> int:
-    args = parser(__doc__.split("\n")[0]).parse_args()
+    p = parser(__doc__.split("\n")[0])
+    p.add_argument("--scales", default=",".join(map(str, SCALES)), help="comma-separated imitation-reward scales")
+    args = p.parse_args()
+    try:
+        scales = [float(s) for s in args.scales.split(",") if s]
+    except ValueError:
+        p.error(f"--scales: expected numbers separated by commas, got {args.scales!r}")
+    if not scales or min(scales) <= 0:
+        p.error(f"--scales: expected positive scales, got {args.scales!r}")
     out = Path(args.out) if args.out else Path(__file__).parent
     common = [f"robot={args.robot}", *args.extra]
-    shared = out / "runs" / "shared"
-    train(shared, [*common, "prior=exponential"], args.tiny)
+    start = shared_stage(args, out, "shared", common)
     rows = []
-    for scale in SCALES:
+    for scale in scales:
         for prior in PRIORS:
             for seed in range(args.seeds):
                 run_dir = out / "runs" / f"{prior}_x{scale}_s{seed}"
                 summary = train(run_dir, [*common, "stage=torque", f"prior={prior}", f"env.imitation_scale={scale}",
-                                          f"train.seed={seed}", f"imitation={shared / 'imitation.npz'}",
-                                          f"position_policy={shared / 'position' / 'checkpoint.pt'}"], args.tiny)
+                                          f"train.seed={seed}", *start], args.tiny)
                 rows.append({"prior": prior, "imitation_scale": scale, "seed": seed, **torque_row(summary)})
     write_csv(out / "results" / "reward_scales.csv", rows)
     plot(out / "results" / "reward_scales.csv", out / "results" / "reward_scales.png")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import parser, torque_row, train, write_csv  # noqa: E402
+from common import parser, shared_stage, torque_row, train, write_csv  # noqa: E402
 
 SCHEDULES = ("exponential", "adaptive", "learnable", "none")
 
@@ -33,18 +33,21 @@ def first_below(run_dir: Path, threshold: float = 0.05) -> int | None:
 
 
 def main() -> int:
-    args = parser(__doc__.split("\n")[0]).parse_args()
+    p = parser(__doc__.split("\n")[0])
+    p.add_argument("--schedules", default=",".join(SCHEDULES), help="comma-separated subset of the schedules")
+    args = p.parse_args()
+    chosen = [s for s in args.schedules.split(",") if s]
+    if not chosen or set(chosen) - set(SCHEDULES):
+        p.error(f"--schedules: choose from {', '.join(SCHEDULES)}, got {args.schedules!r}")
     out = Path(args.out) if args.out else Path(__file__).parent
     common = [f"robot={args.robot}", *args.extra]
-    shared = out / "runs" / "shared"
-    train(shared, [*common, "prior=exponential"], args.tiny)
+    start = shared_stage(args, out, "shared", common)
     rows = []
-    for schedule in SCHEDULES:
+    for schedule in chosen:
         for seed in range(args.seeds):
             run_dir = out / "runs" / f"{schedule}_s{seed}"
-            summary = train(run_dir, [*common, "stage=torque", f"prior={schedule}", f"train.seed={seed}",
-                                      f"imitation={shared / 'imitation.npz'}",
-                                      f"position_policy={shared / 'position' / 'checkpoint.pt'}"], args.tiny)
+            summary = train(run_dir, [*common, "stage=torque", f"prior={schedule}", f"train.seed={seed}", *start],
+                            args.tiny)
             rows.append({"schedule": schedule, "seed": seed, **torque_row(summary),
                          "first_iteration_w_below_0.05": first_below(run_dir)})
     write_csv(out / "results" / "schedules.csv", rows)
