@@ -70,7 +70,7 @@ def foot_figures(contact: np.ndarray, height: np.ndarray, dt: float, foot_radius
 
 def rollout(bundle, controller: str, commands: np.ndarray, seconds: float, device: str) -> dict[str, np.ndarray]:
     """One world per command, the controller's networks in the loop; per-step traces (T, W, ...) and falls."""
-    from decap_diff.metrics import MIN_BASE_HEIGHT_FRACTION, roll_pitch_yaw
+    from decap_diff.metrics import collapse_height, roll_pitch_yaw
     from decap_diff.play import REQUIRED_NETWORKS, PlayCfg, build_env, policy_observation
 
     cfg = PlayCfg(duration=seconds, worlds=len(commands), device=device)
@@ -81,7 +81,7 @@ def rollout(bundle, controller: str, commands: np.ndarray, seconds: float, devic
     actors = {name: bundle.actor(name).to(dev) for name in networks}
     own_last = {name: torch.zeros(env.num_envs, bundle.joint_count, device=dev) for name in networks[1:]}
     env.set_commands(torch.as_tensor(commands, dtype=torch.float32, device=dev))
-    min_height = MIN_BASE_HEIGHT_FRACTION * spec.spawn_height
+    min_height = collapse_height(spec)
     trace = {k: [] for k in ("base_height", "foot_height", "foot_contact", "joint_pos_rel", "lin_vel", "rpy")}
     with torch.no_grad():
         for _ in range(round(seconds / bundle.control_dt)):

@@ -1,0 +1,115 @@
+"""Experiment runners end to end on a tiny CPU budget (they write their files; their figures follow from the runs),
+and the gait figures against hand-worked contact sequences.
+
+One tiny learning-curves experiment trains the shared position stage; the other runners reuse it (``--shared``).
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+EXPERIMENTS = ROOT / "experiments"
+
+
+def _run(script: str, *args: str) -> subprocess.CompletedProcess:
+    result = subprocess.run([sys.executable, str(EXPERIMENTS / script / "run.py"), *args], capture_output=True,
+                            text=True, cwd=ROOT, timeout=900)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return result
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def curves(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("learning_curves")
+    _run("learning_curves", "--tiny", "--seeds", "1", "--out", str(out))
+    return out
+
+
+def test_learning_curves(curves):
+    finals = _rows(curves / "results" / "go1_decap_final.csv")
+    assert sorted((r["method"], r["seed"]) for r in finals) == [("decap", "0"), ("imitation_only", "0")]
+    weights = {r["method"]: float(r["final_prior_weight"]) for r in finals}
+    assert weights["imitation_only"] == 0.0 and 0.0 < weights["decap"] <= 1.0
+    curve = _rows(curves / "results" / "go1_decap_curves.csv")
+    assert {r["method"] for r in curve} == {"decap", "imitation_only"}
+    assert (curves / "results" / "go1_decap_curves.png").stat().st_size > 0
+
+
+def test_schedules_and_reward_scales_reuse_the_shared_stage(curves, tmp_path):
+    shared = str(curves / "runs" / "go1_decap_shared")
+    _run("schedules", "--tiny", "--seeds", "1", "--schedules", "learnable,none", "--shared", shared,
+         "--out", str(tmp_path / "schedules"))
+    rows = _rows(tmp_path / "schedules" / "results" / "schedules.csv")
+    assert [r["schedule"] for r in rows] == ["learnable", "none"]
+    assert not (tmp_path / "schedules" / "runs" / "shared").exists()  # reused, not retrained
+    _run("reward_scales", "--tiny", "--seeds", "1", "--scales", "0.1", "--shared", shared,
+         "--out", str(tmp_path / "scales"))
+    rows = _rows(tmp_path / "scales" / "results" / "reward_scales.csv")
+    assert sorted((r["prior"], float(r["imitation_scale"])) for r in rows) == [("exponential", 0.1), ("none", 0.1)]
+
+
+def test_shared_stage_must_exist(tmp_path):
+    result = subprocess.run([sys.executable, str(EXPERIMENTS / "schedules" / "run.py"), "--tiny", "--shared",
+                             str(tmp_path), "--out", str(tmp_path)], capture_output=True, text=True, cwd=ROOT)
+    assert result.returncode != 0 and "imitation.npz" in result.stderr
+
+
+def test_speed_tabulates_a_finished_run(curves, tmp_path):
+    summary_path = curves / "runs" / "go1_decap_shared" / "summary.json"
+    _run("speed", "--summary", str(summary_path), "--tag", "tiny", "--out", str(tmp_path))
+    summary = json.loads(summary_path.read_text())
+    rows = {r["stage"]: r for r in _rows(tmp_path / "results" / "tiny_speed.csv")}
+    assert list(rows) == ["position", "collect", "torque", "pipeline"]
+    torque_s = summary["stages"]["torque"]["wall_s"]
+    assert float(rows["torque"]["speedup_vs_paper"]) == pytest.approx(1500 / torque_s, rel=0.01)
+    assert float(rows["torque"]["speedup_vs_measured"]) == pytest.approx(702 / torque_s, rel=0.01)
+    assert float(rows["pipeline"]["paper_s"]) == 3000  # two timed stages of 25 min
+    assert rows["collect"]["paper_s"] == ""
+
+
+def test_gait_quality_runs_every_controller(curves, tmp_path):
+    policy = curves / "runs" / "go1_decap_shared" / "policy.pt"
+    _run("gait_quality", f"tiny={policy}", "--seconds", "3.2", "--device", "cpu", "--out", str(tmp_path))
+    rows = _rows(tmp_path / "results" / "gait_quality.csv")
+    assert {(r["controller"], r["command"]) for r in rows} == {
+        (c, m) for c in ("position", "torque", "assisted") for m in ("stand", "forward", "turn")}
+    for r in rows:  # a world either fell (with a time) or has its figures
+        assert r["fell"] in ("True", "False")
+        assert r["fall_time_s"] != "" if r["fell"] == "True" else r["duty_factor"] != ""
+    assert (tmp_path / "results" / "gait_tiny.png").stat().st_size > 0
+
+
+def _gait_module():
+    spec = importlib.util.spec_from_file_location("gait_quality_run", EXPERIMENTS / "gait_quality" / "run.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_gait_figures_by_hand():
+    gait = _gait_module()
+    contact = np.array([1, 1, 0, 0, 0, 1, 1, 1, 0, 1], dtype=bool)
+    assert gait.runs_of(contact) == [(0, 2, True), (2, 5, False), (5, 8, True), (8, 9, False), (9, 10, True)]
+    height = np.array([0.02, 0.02, 0.05, 0.09, 0.04, 0.02, 0.02, 0.02, 0.03, 0.02])
+    figures = gait.foot_figures(contact, height, dt=0.1, foot_radius=0.02)
+    assert figures["duty_factor"] == pytest.approx(0.6)
+    assert figures["stance_s"] == pytest.approx(0.3)  # the one complete stance, steps 5-7
+    assert figures["swing_s"] == pytest.approx(0.2)  # swings of 0.3 and 0.1 s
+    assert figures["clearance_m"] == pytest.approx(((0.09 - 0.02) + (0.03 - 0.02)) / 2)
+    assert figures["touchdowns_per_s"] == pytest.approx(2.0)  # at steps 5 and 9, in 1 s
+    always = gait.foot_figures(np.ones(10, dtype=bool), height, dt=0.1, foot_radius=0.02)
+    assert always["duty_factor"] == 1.0 and always["touchdowns_per_s"] == 0.0 and np.isnan(always["swing_s"])
