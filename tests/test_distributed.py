@@ -1,15 +1,14 @@
 """Data-parallel training on CPU over gloo: two ranks, as ``torchrun --nproc_per_node=2`` starts them.
 
 The PPO wiring (broadcast at build, averaged gradients, one learning rate, reduced statistics) is checked in two
-spawned processes with a dummy environment; the whole pipeline in a real ``torch.distributed.run`` launch
-(default run directory, then a resume), which must leave one set of files, written by rank 0.
+ranks with a dummy environment, the whole pipeline in two ranks of ``decap_diff.train`` (default run directory,
+then a resume), which must leave one set of files, written by rank 0; both launched by ``torch.distributed.run``.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -64,9 +63,9 @@ def _train_dummy(alg, env, iterations: int = 2) -> None:
         alg.update()
 
 
-def _ppo_worker(rank: int, port: int, out_dir: str) -> None:
-    os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(WORLD_SIZE), MASTER_ADDR="127.0.0.1",
-                      MASTER_PORT=str(port))
+def _ppo_worker(out_dir: str) -> None:
+    """One rank of the PPO check (this file run as a script under ``torch.distributed.run``)."""
+    rank = int(os.environ["RANK"])
     torch.set_num_threads(1)
     from decap_diff import distributed
     from decap_diff.conf.schema import PPOCfg
@@ -99,18 +98,16 @@ def _ppo_worker(rank: int, port: int, out_dir: str) -> None:
         distributed.shutdown()
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def ranks(tmp_path_factory) -> list[dict]:
-    import torch.multiprocessing as mp
-
+    # Launched as torchrun launches (fresh processes, one OpenMP thread), not forked or spawned from the pytest
+    # process: spawned from a pytest process that had built Newton envs, both ranks sometimes aborted at start.
     out = tmp_path_factory.mktemp("ppo_ranks")
-    mp.spawn(_ppo_worker, args=(_free_port(), str(out)), nprocs=WORLD_SIZE, join=True)
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={WORLD_SIZE}",
+           __file__, str(out)]
+    result = subprocess.run(cmd, cwd=REPO, env=dict(os.environ, OMP_NUM_THREADS="1"), capture_output=True,
+                            text=True, timeout=TIMEOUT_S)
+    assert result.returncode == 0, _log(result)
     return [json.loads((out / f"rank{r}.json").read_text()) for r in range(WORLD_SIZE)]
 
 
@@ -258,3 +255,8 @@ def test_resume_loads_the_same_checkpoint_on_every_rank(first_launch, resumed_la
     # One more TensorBoard file (rank 0's second process), nothing else new.
     new = sorted(set(resumed_launch["files"]) - set(first_launch["files"]))
     assert len(new) == 1 and new[0].startswith("tb/events.out.tfevents."), new
+
+
+if __name__ == "__main__":  # a rank of the ``ranks`` fixture
+    sys.path.insert(0, str(REPO))
+    _ppo_worker(sys.argv[1])
