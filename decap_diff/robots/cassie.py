@@ -31,7 +31,7 @@ import math
 
 import numpy as np
 
-from decap_diff.robots.spec import Inertial, Joint, Link, RobotSpec, Shape, matrix_to_rpy
+from decap_diff.robots.spec import Inertial, Joint, Link, RobotSpec, Shape, matrix_to_rpy, merge_inertials
 
 _RPM = 2 * math.pi / 60  # rad/s per rpm
 
@@ -84,15 +84,7 @@ def _moved(inertial: Inertial, pos, rot: np.ndarray | None = None) -> Inertial:
     return Inertial(inertial.mass, tuple(float(c) for c in com), _to_tensor(rot @ inertial.matrix() @ rot.T))
 
 
-def _merged(*parts: Inertial) -> Inertial:
-    """Rigid union of inertials given in one frame (parallel axis theorem about the common COM)."""
-    mass = sum(p.mass for p in parts)
-    com = sum(p.mass * np.asarray(p.com) for p in parts) / mass
-    tensor = np.zeros((3, 3))
-    for p in parts:
-        d = np.asarray(p.com) - com
-        tensor += p.matrix() + p.mass * (np.dot(d, d) * np.eye(3) - np.outer(d, d))
-    return Inertial(float(mass), tuple(float(c) for c in com), _to_tensor(tensor))
+_merged = merge_inertials
 
 
 def _scaled(inertial: Inertial, fraction: float) -> Inertial:

@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from decap_diff.robots.spec import Inertial, Joint, Link, RobotSpec, Shape
+from decap_diff.robots.spec import Inertial, Joint, Link, RobotSpec, Shape, merge_inertials
 
 # (leg, mount yaw [rad], mount radius [m], left +1 / right -1) [hrdf]; the same mounts in [yuna].
 LEGS = (
@@ -91,15 +91,7 @@ def _moved(part: Inertial, rot: np.ndarray, pos) -> Inertial:
     return _inertial(part.mass, com, rot @ part.matrix() @ rot.T)
 
 
-def _merged(*parts: Inertial) -> Inertial:
-    """One rigid body made of ``parts`` (all in the same frame): total mass, joint COM, parallel-axis inertia."""
-    mass = sum(p.mass for p in parts)
-    com = sum(p.mass * np.asarray(p.com) for p in parts) / mass
-    total = np.zeros((3, 3))
-    for p in parts:
-        d = np.asarray(p.com) - com
-        total += p.matrix() + p.mass * (np.dot(d, d) * np.eye(3) - np.outer(d, d))
-    return _inertial(mass, com, total)
+_merged = merge_inertials
 
 
 def _mount(yaw: float, radius: float) -> np.ndarray:

@@ -307,6 +307,18 @@ def rpy_to_matrix(rpy: Vec3) -> np.ndarray:
     )
 
 
+def merge_inertials(*parts: Inertial) -> Inertial:
+    """One rigid body made of ``parts`` (all in the same frame): total mass, joint COM, parallel-axis inertia."""
+    mass = sum(p.mass for p in parts)
+    com = sum(p.mass * np.asarray(p.com) for p in parts) / mass
+    t = np.zeros((3, 3))
+    for p in parts:
+        d = np.asarray(p.com) - com
+        t += p.matrix() + p.mass * (np.dot(d, d) * np.eye(3) - np.outer(d, d))
+    return Inertial(float(mass), tuple(float(c) for c in com),
+                    (float(t[0, 0]), float(t[1, 1]), float(t[2, 2]), float(t[0, 1]), float(t[0, 2]), float(t[1, 2])))
+
+
 def matrix_to_rpy(rot: np.ndarray) -> tuple[float, float, float]:
     """Fixed-axis roll-pitch-yaw of a rotation matrix (inverse of :func:`rpy_to_matrix`).
 
