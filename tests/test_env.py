@@ -327,8 +327,8 @@ def test_unknown_action_mode_is_named():
 
 
 def test_unknown_reward_term_is_named():
-    rewards = {"track_lin_vel_xy_exp": 1.0, "feet_air_time": 1.0}
-    with pytest.raises(ValueError, match="unknown reward term.*feet_air_time.*valid: track_lin_vel_xy_exp"):
+    rewards = {"track_lin_vel_xy_exp": 1.0, "feet_contact_forces": 1.0}
+    with pytest.raises(ValueError, match="unknown reward term.*feet_contact_forces.*valid: track_lin_vel_xy_exp"):
         LeggedEnv(EnvCfg(rewards=rewards), CPU2)
 
 
@@ -368,3 +368,106 @@ def test_rsl_rl_on_policy_runner_learns_one_iteration(decap_env, tmp_path):
     assert {"actor_state_dict", "critic_state_dict"} <= set(saved)
     assert list(tmp_path.glob("events.out.tfevents.*"))
     _reset_all(env)
+
+
+# --- shaping, solver state after a blow-up, rejected actions, solver-limit counting ---------------------------------
+
+
+@pytest.fixture(scope="module")
+def shaped_env():
+    """Go1, position actions with the default shaping terms, a standing reference, imitation scale 5, 4 worlds."""
+    from decap_diff.imitation import standing_reference
+    from decap_diff.robots import get_spec
+    from decap_diff.sim.env import _shaped_position_rewards
+
+    sim = SimCfg(device="cpu", world_count=4)
+    cfg = EnvCfg(robot="go1", action_mode="position", position_rewards=_shaped_position_rewards(), imitation_scale=5.0)
+    reference = standing_reference(get_spec("go1"), steps=50, dt=sim.control_dt, trajectories=1)
+    return LeggedEnv(cfg, sim, reference=reference)
+
+
+def test_shaping_terms_join_the_position_stage_and_imitation_scale_spares_the_height_penalty(shaped_env):
+    from decap_diff.sim.env import _shaped_position_rewards
+
+    dt = 0.02
+    cfg = EnvCfg()
+    expected = {n: w * dt for n, w in {**cfg.rewards, **_shaped_position_rewards()}.items()}
+    # x5 on the three exponential imitation terms (the paper's scale study); the height penalty keeps -30
+    expected.update({n: w * dt * (1.0 if n == "imitation_base_height_l2" else 5.0)
+                     for n, w in cfg.imitation_rewards.items()})
+    assert shaped_env.reward_weights == pytest.approx(expected)
+    assert shaped_env.reward_weights["imitation_base_height_l2"] == pytest.approx(-30.0 * dt)
+    # the shaping targets: Go1's nominal 0.28 m, soft limits at 0.9 of each joint's range about its middle
+    targets = shaped_env.shaping_targets
+    assert targets.base_height == pytest.approx(0.28)
+    lo, hi = shaped_env.joint_lower, shaped_env.joint_upper
+    torch.testing.assert_close(targets.joint_soft_upper - targets.joint_soft_lower, 0.9 * (hi - lo))
+
+
+def test_shaping_terms_stay_out_of_torque_modes(decap_env):
+    from decap_diff.sim.terms import SHAPING_TERMS
+
+    assert not set(SHAPING_TERMS) & set(decap_env.reward_weights)
+
+
+def test_air_time_is_measured_from_lift_off_to_touch_down(shaped_env):
+    # Foot 0 of world 0: contact, 2 steps in the air, contact -> the touch-down step reports 3 control periods
+    # (0.06 s) and the step after it 0; other feet stay on the ground and report nothing.
+    import dataclasses
+
+    env = shaped_env
+    env.foot_air_time.zero_()
+    env.last_foot_contact.fill_(True)
+    reported = []
+    for foot0 in (1.0, 0.0, 0.0, 1.0, 1.0):
+        contact = torch.ones(env.num_envs, 4)
+        contact[0, 0] = foot0
+        env.frame = dataclasses.replace(env.frame, foot_contact=contact)
+        env._update_air_time()
+        reported.append(env.frame.foot_touchdown_air_time.clone())
+    assert [float(r[0, 0]) for r in reported] == pytest.approx([0.0, 0.0, 0.0, 0.06, 0.0])
+    assert all(float(r.abs().sum() - r[0, 0].abs()) == 0.0 for r in reported)
+    env.step(torch.zeros(env.num_envs, env.num_actions))  # leave the env in a stepped state
+
+
+def test_a_blown_up_world_recovers_after_one_reset(shaped_env):
+    # Before the solver's own state was reset with the world, MuJoCo-Warp's warm start stayed NaN and the world
+    # blew up again on every step (30 resets in 30 steps).
+    env = shaped_env
+    env.pop_episode_stats()
+    before = int(env.nonfinite_count)
+    env.joint_qd[1, 10] = float("nan")
+    resets = []
+    for _ in range(30):
+        _, rewards, dones, _ = env.step(torch.zeros(env.num_envs, env.num_actions))
+        resets.append(bool(dones[1]))
+        assert torch.isfinite(rewards).all()
+    assert resets[0] and not any(resets[1:])
+    assert int(env.nonfinite_count) - before == 1
+    assert torch.isfinite(env.joint_q).all() and torch.isfinite(env.joint_qd).all()
+
+
+def test_nonfinite_actions_are_counted_and_rejected(shaped_env):
+    env = shaped_env
+    before = int(env.nonfinite_action_count)
+    actions = torch.full((env.num_envs, env.num_actions), 0.3)
+    actions[2, 5] = float("nan")
+    env.step(actions)
+    assert int(env.nonfinite_action_count) - before == 1
+    assert torch.equal(env.actions[2], torch.zeros(env.num_actions))  # rejected, not clamped to a limit
+    assert torch.equal(env.actions[0], torch.full((env.num_actions,), 0.3))
+    assert env.pop_episode_stats()["Sim/nonfinite_actions"] >= 1
+
+
+def test_solver_limits_are_counted_not_printed(capfd):
+    # One line-search iteration is far too few: MuJoCo-Warp would print a line per world and substep from inside
+    # its kernels; the env turns the prints off, counts the world-steps and logs them once.
+    env = LeggedEnv(EnvCfg(robot="go1", action_mode="torque"), SimCfg(device="cpu", world_count=2, ls_iterations=1))
+    gen = torch.Generator().manual_seed(0)
+    capfd.readouterr()
+    for _ in range(20):
+        env.step(torch.randn(2, env.num_actions, generator=gen))
+    stats = env.pop_episode_stats()
+    out, err = capfd.readouterr()
+    assert stats["Sim/overflow_ls_iterations"] > 0
+    assert "linesearch" not in out + err

@@ -43,9 +43,15 @@ def _frame(**values) -> Frame:
         "ref_base_height": torch.zeros(W),
         "ref_foot_pos_b": torch.zeros(W, F, 3),
         "ref_foot_height": torch.zeros(W, F),
+        "foot_touchdown_air_time": torch.zeros(W, F),
     }
     fields.update({name: t(value) for name, value in values.items()})
-    return Frame(**fields)
+    return Frame(**fields, shaping=SHAPING)
+
+
+# Targets of the shaping cases: base 0.28 m, swing 0.08 m, air time 0.5 s, dead band 0.1, soft limits ±1 rad.
+SHAPING = terms.ShapingTargets(base_height=0.28, swing_height=0.08, air_time=0.5, command_deadband=0.1,
+                               joint_soft_lower=torch.full((J,), -1.0), joint_soft_upper=torch.full((J,), 1.0))
 
 
 # One case per reward term: (frame values, expected (W,)). World 1 is usually the "perfect" or zero case.
@@ -107,6 +113,29 @@ CASES = {
     ),
     # (0.3 - 0.25)² = 0.0025; (0.2 - 0.3)² = 0.01.
     "imitation_base_height_l2": ({"base_height": [0.3, 0.2], "ref_base_height": [0.25, 0.3]}, [0.0025, 0.01]),
+    # target 0.28: (0.16 - 0.28)² = 0.0144 (the crouch this term exists for); 0.28 -> 0.
+    "base_height_l2": ({"base_height": [0.16, 0.28]}, [0.0144, 0.0]),
+    # World 0 moves (cmd (0.4, 0, 0)): foot 0 lands after 0.7 s in the air -> 0.7 - 0.5 = 0.2, foot 1 after 0.2 s
+    # -> -0.3; sum -0.1. World 1 has the same touch-downs but a command inside the dead band (0.05, 0, 0.05:
+    # norm 0.0707 < 0.1) -> 0.
+    "feet_air_time": (
+        {"commands": [[0.4, 0.0, 0.0], [0.05, 0.0, 0.05]], "foot_touchdown_air_time": [[0.7, 0.2], [0.7, 0.2]]},
+        [-0.1, 0.0],
+    ),
+    # World 0: foot 0 in the air at 0.03 m -> (0.03 - 0.08)² = 0.0025; foot 1 in contact (ignored). World 1: both
+    # in the air at the target and 0.1 m above it -> 0 + 0.01.
+    "feet_swing_height_l2": (
+        {"foot_contact": [[0.0, 1.0], [0.0, 0.0]], "foot_height": [[0.03, 0.02], [0.08, 0.18]]},
+        [0.0025, 0.01],
+    ),
+    # Soft limits ±1: q (1.2, -1.5, 0.3) -> 0.2 + 0.5 + 0 = 0.7; inside -> 0.
+    "joint_pos_limits_l1": ({"joint_pos": [[1.2, -1.5, 0.3], [0.9, -0.9, 0.0]]}, [0.7, 0.0]),
+    # World 0 is told to stand (zero command): |0.1| + |-0.2| + |0| = 0.3. World 1 is told to move (ω 0.5):
+    # its deviation from the default pose is not penalised.
+    "stand_still_l1": (
+        {"commands": [[0.0, 0.0, 0.0], [0.0, 0.0, 0.5]], "joint_pos_rel": [[0.1, -0.2, 0.0], [0.5, 0.5, 0.5]]},
+        [0.3, 0.0],
+    ),
 }
 
 
@@ -125,6 +154,8 @@ def test_reward_term_hand_computed(name):
 def test_imitation_terms_are_the_imitation_prefixed_ones():
     assert set(terms.IMITATION_TERMS) == {"imitation_joint_pos_exp", "imitation_foot_pos_exp",
                                           "imitation_foot_height_exp", "imitation_base_height_l2"}
+    # the paper's reward-scale study scales the three exponential terms, not the base-height penalty
+    assert set(terms.IMITATION_EXP_TERMS) == set(terms.IMITATION_TERMS) - {"imitation_base_height_l2"}
 
 
 # --- quaternions (xyzw) ------------------------------------------------------------------------------------------
@@ -195,9 +226,9 @@ def test_observation_terms_read_their_frame_fields():
 def test_unknown_reward_name_lists_valid_ones():
     terms.check_reward_names(["track_lin_vel_xy_exp", "feet_slip_l2"])
     with pytest.raises(ValueError, match="unknown reward term") as err:
-        terms.check_reward_names(["track_lin_vel_xy_exp", "feet_air_time"])
+        terms.check_reward_names(["track_lin_vel_xy_exp", "feet_contact_forces"])
     message = str(err.value)
-    assert "feet_air_time" in message
+    assert "feet_contact_forces" in message
     assert all(name in message for name in terms.REWARD_TERMS)
 
 

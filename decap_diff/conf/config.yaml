@@ -1,6 +1,7 @@
 defaults:
   - base_config
   - robot: go1
+  - rewards: shaped
   - prior: exponential
   - terrain: flat
   - train: default

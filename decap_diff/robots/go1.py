@@ -145,6 +145,8 @@ def _build(name: str, description: str, fig: _Go1Figures, default_pose: dict[str
         deploy_kp=per_joint(5.0, 5.0, 5.0),  # own choice: the paper's "low-gain PD" gives no figure (1/4 of Kp)
         deploy_kd=per_joint(0.5, 0.5, 0.5),
         friction=1.0,  # legged_gym default static friction
+        # DecAP Go1 config base_height_target 0.28; the authors' reference gait holds 0.276-0.287 (5-95 %).
+        nominal_base_height=0.28,
         termination_links=("trunk",) + tuple(f"{p}_{part}" for p, _, _ in LEGS for part in ("hip", "thigh")),
         penalised_links=tuple(f"{p}_{part}" for p, _, _ in LEGS for part in ("thigh", "calf")),
     )

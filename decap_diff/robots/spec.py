@@ -121,6 +121,8 @@ class RobotSpec:
         foot_radius: Radius of the foot spheres [m].
         default_joint_pos: Default (standing) joint angle per actuated joint [rad].
         spawn_height: Base height at spawn with the default pose [m].
+        nominal_base_height: Base height the robot should walk at [m] (target of the ``base_height_l2`` shaping
+            term); None falls back to :func:`standing_height` (the default pose touching the ground, no sag).
         kp: Position-policy PD stiffness per actuated joint [N·m/rad].
         kd: Position-policy PD damping per actuated joint [N·m·s/rad].
         prior_kp: DecAP prior stiffness per actuated joint [N·m/rad].
@@ -148,6 +150,7 @@ class RobotSpec:
     deploy_kp: dict[str, float]
     deploy_kd: dict[str, float]
     friction: float = 1.0
+    nominal_base_height: float | None = None
     termination_links: tuple[str, ...] = ()
     penalised_links: tuple[str, ...] = ()
     notes: tuple[str, ...] = field(default=())
@@ -380,6 +383,11 @@ def whole_body_com(spec: RobotSpec, q: dict[str, float] | None = None) -> np.nda
         rot, pos = poses[link.name]
         total += link.inertial.mass * (pos + rot @ np.asarray(link.inertial.com))
     return total / spec.total_mass
+
+
+def nominal_base_height(spec: RobotSpec) -> float:
+    """The base height the robot should walk at [m]: the spec's figure, else :func:`standing_height`."""
+    return float(spec.nominal_base_height) if spec.nominal_base_height is not None else standing_height(spec)
 
 
 def standing_height(spec: RobotSpec) -> float:

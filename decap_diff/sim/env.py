@@ -70,6 +70,37 @@ def _imitation_rewards() -> dict[str, float]:
     }
 
 
+def _shaped_position_rewards() -> dict[str, float]:
+    # Not in the paper: legged_gym-style shaping of the position stage (DecAP's Go1 position policy imitated an
+    # upright external gait instead). Used by the Hydra default `rewards=shaped`; EnvCfg() keeps the pure Table I.
+    return {
+        "base_height_l2": -30.0,  # the authors' imitation_height_penalty weight on the squared height error
+        "feet_air_time": 1.0,  # legged_gym
+        "feet_swing_height_l2": -20.0,  # unitree_rl_gym feet_swing_height
+        "joint_pos_limits_l1": -10.0,  # legged_gym dof_pos_limits (Go1/A1 configs)
+        "stand_still_l1": -0.5,  # own choice: weak, only inside the command dead band
+    }
+
+
+@dataclass
+class ShapingCfg:
+    """Targets of the shaping terms (``sim/terms.py``; weights live in ``EnvCfg.position_rewards``).
+
+    Attributes:
+        base_height: Target base height [m]; 0 takes the robot spec's nominal base height.
+        swing_height: Foot-centre height a foot in the air should reach [m] (unitree_rl_gym's Go2: 0.08).
+        air_time_s: Swing duration from which a touch-down earns reward [s] (legged_gym: 0.5).
+        command_deadband: Command norm ‖(v_x, v_y, ω_z)‖ under which the robot should stand still.
+        soft_joint_limit: Soft joint limits as this fraction of each joint's range about its middle (legged_gym 0.9).
+    """
+
+    base_height: float = 0.0
+    swing_height: float = 0.08
+    air_time_s: float = 0.5
+    command_deadband: float = 0.1
+    soft_joint_limit: float = 0.9
+
+
 @dataclass
 class CommandCfg:
     """Velocity commands: uniform ranges, resampled every ``resample_s`` (ignored when following a reference)."""
@@ -93,8 +124,12 @@ class EnvCfg:
         obs_clip: Observation clip.
         action_clip: Action clip (on the raw policy output).
         rewards: Task reward weights by term name (x control dt).
+        position_rewards: Extra terms added to ``rewards`` in the position action mode only (shaping against a
+            crouch; empty = the paper's pure Table I position stage). The Hydra default ``rewards=shaped`` fills it.
+        shaping: Targets of the shaping terms.
         imitation_rewards: Imitation reward weights (used when a reference is given).
-        imitation_scale: Multiplier on every imitation weight (the paper's reward-scale study).
+        imitation_scale: Multiplier on the three exponential imitation weights (the paper's reward-scale study);
+            the base-height penalty keeps its weight.
         policy_obs: Policy observation terms in order (the paper's layout by default).
         critic_obs: Critic observation terms (may add privileged terms).
         reset_joint_scale: Joint angles at reset are the default pose times U(lo, hi) (legged_gym).
@@ -114,6 +149,8 @@ class EnvCfg:
     obs_clip: float = 100.0
     action_clip: float = 100.0
     rewards: dict[str, float] = field(default_factory=_task_rewards)
+    position_rewards: dict[str, float] = field(default_factory=dict)
+    shaping: ShapingCfg = field(default_factory=ShapingCfg)
     imitation_rewards: dict[str, float] = field(default_factory=_imitation_rewards)
     imitation_scale: float = 1.0
     policy_obs: list[str] = field(default_factory=lambda: list(terms.POLICY_OBS))
@@ -153,6 +190,7 @@ class LeggedEnv:
         terms.check_obs_names(cfg.policy_obs)
         terms.check_obs_names(cfg.critic_obs)
         terms.check_reward_names(cfg.rewards)
+        terms.check_reward_names(cfg.position_rewards)
         terms.check_reward_names(cfg.imitation_rewards)
         if self.mode is ActionMode.DECAP_TORQUE and (reference is None or schedule is None):
             raise ValueError("action_mode 'decap_torque' needs imitation data and a prior schedule")
@@ -197,6 +235,15 @@ class LeggedEnv:
             iterations=sim.iterations,
             ls_iterations=sim.ls_iterations,
         )
+        # MuJoCo-Warp prints a line from inside its kernels whenever a world hits a limit (thousands of lines per
+        # stage for the line search); the env counts those world-steps instead (Sim/overflow_*) and logs them once.
+        import mujoco_warp
+
+        self.solver.mjw_model.opt.warn_overflow = 0
+        bits = mujoco_warp.OverflowType
+        self._overflow_bits = {"ls_iterations": int(bits.LS_ITERATIONS), "iterations": int(bits.ITERATIONS),
+                               "capacity": int(bits.ALL & ~bits.LS_ITERATIONS & ~bits.ITERATIONS)}
+        self._overflow_warned = False
         self.state_0, self.state_1 = self.model.state(), self.model.state()
         self.control = self.model.control()
         newton.eval_fk(self.model, self.model.joint_q, self.model.joint_qd, self.state_0)
@@ -226,6 +273,8 @@ class LeggedEnv:
         self._wp_kp, self._wp_kd = wp_array(kp), wp_array(kd)
         self._wp_contact = wp.zeros((W, layout.body_count), dtype=float, device=wdev)
         self._wp_reset_mask = wp.zeros(W, dtype=bool, device=wdev)
+        self._wp_solver_reset_mask = wp.zeros(W + 1, dtype=bool, device=wdev)  # Newton's: one more, for world -1
+        self._wp_overflow = wp.zeros(W, dtype=wp.int32, device=wdev)
 
         view = wp.to_torch
         self.tau_ff, self.q_target = view(self._wp_tau_ff), view(self._wp_q_target)
@@ -233,6 +282,8 @@ class LeggedEnv:
         self.pd_weight = view(self._wp_pd_weight)
         self.body_contact = view(self._wp_contact)
         self.reset_mask = view(self._wp_reset_mask)
+        self.solver_reset_mask = view(self._wp_solver_reset_mask)
+        self.solver_overflow = view(self._wp_overflow)  # MuJoCo-Warp OverflowType bits OR-ed over the substeps
         self.joint_q = view(self.state_0.joint_q).view(W, layout.coord_count)
         self.joint_qd = view(self.state_0.joint_qd).view(W, layout.dof_count)
         self.body_q = view(self.state_0.body_q).view(W, layout.body_count, 7)
@@ -270,14 +321,25 @@ class LeggedEnv:
         self.time_out_buf = torch.zeros(W, dtype=torch.bool, device=dev)
         self.rew_buf = torch.zeros(W, device=dev)
         self.nonfinite_count = torch.zeros((), dtype=torch.long, device=dev)
+        self.nonfinite_action_count = torch.zeros((), dtype=torch.long, device=dev)
+        self.overflow_counts = {name: torch.zeros((), dtype=torch.long, device=dev) for name in self._overflow_bits}
 
-        self.reward_weights = {n: w * self.sim_cfg.control_dt for n, w in self.cfg.rewards.items() if w != 0.0}
+        dt = self.sim_cfg.control_dt
+        task = dict(self.cfg.rewards)
+        if self.mode is ActionMode.POSITION:
+            task.update(self.cfg.position_rewards)
+        self.reward_weights = {n: w * dt for n, w in task.items() if w != 0.0}
         if self.reference is not None:
-            scale = self.cfg.imitation_scale * self.sim_cfg.control_dt
-            self.reward_weights.update({n: w * scale for n, w in self.cfg.imitation_rewards.items() if w != 0.0})
+            self.reward_weights.update({
+                n: w * dt * (self.cfg.imitation_scale if n in terms.IMITATION_EXP_TERMS else 1.0)
+                for n, w in self.cfg.imitation_rewards.items() if w != 0.0})
         elif any(n in terms.IMITATION_TERMS for n in self.reward_weights):
             raise ValueError("imitation reward terms need imitation data (a reference)")
         self.episode_sums = {n: torch.zeros(W, device=dev) for n in self.reward_weights}
+        self.shaping_targets = self._shaping_targets()
+        F = len(spec.feet)
+        self.foot_air_time = torch.zeros(W, F, device=dev)  # [s] since the foot left the ground
+        self.last_foot_contact = torch.ones(W, F, dtype=torch.bool, device=dev)
         # Sums of finished episodes since the last `pop_episode_stats` (one host read per PPO iteration).
         self._finished = {n: torch.zeros((), device=dev) for n in self.reward_weights}
         self._finished_count = torch.zeros((), device=dev)
@@ -286,6 +348,22 @@ class LeggedEnv:
         self._policy_abs = torch.zeros((), device=dev)
         self._tracking_sq = torch.zeros((), device=dev)
         self._tracking_steps = 0
+
+    def _shaping_targets(self) -> terms.ShapingTargets:
+        """The shaping terms' targets for this robot: config values, the spec's nominal height, soft limits."""
+        from decap_diff.robots.spec import nominal_base_height
+
+        c = self.cfg.shaping
+        middle = 0.5 * (self.joint_lower + self.joint_upper)
+        half = 0.5 * (self.joint_upper - self.joint_lower) * c.soft_joint_limit
+        return terms.ShapingTargets(
+            base_height=c.base_height if c.base_height > 0 else nominal_base_height(self.spec),
+            swing_height=c.swing_height,
+            air_time=c.air_time_s,
+            command_deadband=c.command_deadband,
+            joint_soft_lower=middle - half,
+            joint_soft_upper=middle + half,
+        )
 
     def _build_reference(self) -> None:
         """Move the imitation data to the device, once; worlds gather their step from it."""
@@ -319,12 +397,19 @@ class LeggedEnv:
             (observations, rewards (W,), dones (W,), extras) as rsl-rl-lib expects; ``extras["time_outs"]`` marks
             episodes cut by the time limit.
         """
-        self.actions.copy_(torch.clamp(actions, -self.cfg.action_clip, self.cfg.action_clip))
+        # A non-finite action would reach the torque clamp as NaN (which Warp's clamp turns into a limit): the world's
+        # action is rejected (zeroed) and counted instead (Sim/nonfinite_actions).
+        bad = ~torch.isfinite(actions).all(dim=1, keepdim=True)
+        self.nonfinite_action_count += bad.sum()
+        clean = torch.where(bad, torch.zeros_like(actions), actions)
+        self.actions.copy_(torch.clamp(clean, -self.cfg.action_clip, self.cfg.action_clip))
         self._apply_action()
         self._simulate()
+        self._count_solver_overflow()
         self.global_step += 1
         self.episode_length_buf += 1
         self._update_frame()
+        self._update_air_time()
         self._check_terminations()
         self._compute_rewards()
         self._accumulate_diagnostics()
@@ -380,9 +465,10 @@ class LeggedEnv:
     def _substeps(self) -> None:
         import warp as wp
 
-        from decap_diff.sim.kernels import ground_contact_kernel, joint_torque_kernel
+        from decap_diff.sim.kernels import ground_contact_kernel, joint_torque_kernel, overflow_or_kernel
 
         W, J, layout = self.num_envs, self.num_actions, self.layout
+        self._wp_overflow.zero_()
         for _ in range(self.sim_cfg.decimation):
             wp.launch(
                 joint_torque_kernel,
@@ -394,6 +480,8 @@ class LeggedEnv:
                 device=self.model.device,
             )
             self.solver.step(self.state_0, self.state_1, self.control, None, self.sim_cfg.dt)
+            wp.launch(overflow_or_kernel, dim=W, inputs=[self.solver.mjw_data.overflow], outputs=[self._wp_overflow],
+                      device=self.model.device)
             self.state_0, self.state_1 = self.state_1, self.state_0
         data = self.solver.mjw_data
         self._wp_contact.zero_()
@@ -496,12 +584,32 @@ class LeggedEnv:
             foot_contact=contact[:, self.foot_index],
             penalised_contact=contact[:, self.penalised_index],
             commands=self.commands,
+            shaping=self.shaping_targets,
         )
         if self.reference is not None:
             self.frame.ref_joint_pos = self._reference_at(self.ref_q, lag=1)
             self.frame.ref_base_height = self._reference_at(self.ref_base_height, lag=1)
             self.frame.ref_foot_pos_b = self._reference_at(self.ref_foot_pos_b, lag=1)
             self.frame.ref_foot_height = self._reference_at(self.ref_foot_height, lag=1)
+
+    def _update_air_time(self) -> None:
+        """Advance each foot's air time and give the frame the air time of swings ending at this step.
+
+        A foot in the air for k policy steps that touches down at the next one has an air time of (k + 1) control
+        periods (the flight between its last and its first contact sample).
+        """
+        contact = self.frame.foot_contact > 0
+        air = self.foot_air_time + self.sim_cfg.control_dt
+        touchdown = contact & ~self.last_foot_contact
+        self.frame.foot_touchdown_air_time = torch.where(touchdown, air, torch.zeros_like(air))
+        self.foot_air_time.copy_(torch.where(contact, torch.zeros_like(air), air))
+        self.last_foot_contact.copy_(contact)
+
+    def _count_solver_overflow(self) -> None:
+        """Count the world-steps in which MuJoCo-Warp hit an iteration or capacity limit (its prints are off)."""
+        flags = self.solver_overflow
+        for name, bit in self._overflow_bits.items():
+            self.overflow_counts[name] += ((flags & bit) != 0).sum()
 
     def _check_terminations(self) -> None:
         f = self.frame
@@ -549,6 +657,12 @@ class LeggedEnv:
         self.joint_qd.copy_(torch.where(m, new_qd, torch.nan_to_num(self.joint_qd)))
         self.reset_mask.copy_(mask)
         self._refresh_bodies()
+        # MuJoCo-Warp keeps its own per-world state across steps (acceleration warm start, applied forces): after a
+        # blow-up they stay NaN and would poison the reset world on every later step, so clear them too.
+        self.solver_reset_mask[:W].copy_(mask)
+        self.solver.reset(self.state_0, world_mask=self._wp_solver_reset_mask, flags=0)
+        self.foot_air_time.mul_(1.0 - m.float())
+        self.last_foot_contact.logical_or_(m)
 
         done = mask.float()
         for name, sums in self.episode_sums.items():
@@ -620,6 +734,9 @@ class LeggedEnv:
             total = self._prior_abs + self._policy_abs
             stats["Prior/share_of_torque"] = self._prior_abs / torch.clamp(total, min=1e-9)
         stats["Sim/nonfinite_resets"] = self.nonfinite_count.clone()
+        stats["Sim/nonfinite_actions"] = self.nonfinite_action_count.clone()
+        for name, count in self.overflow_counts.items():
+            stats[f"Sim/overflow_{name}"] = count.clone()  # cumulative world-steps, like nonfinite_resets
         if self._tracking_steps:
             stats["Imitation/joint_rmse"] = torch.sqrt(self._tracking_sq / self._tracking_steps)
         values = torch.stack([torch.as_tensor(v, dtype=torch.float32, device=self.torch_device)
@@ -629,7 +746,14 @@ class LeggedEnv:
         for v in (self._finished_count, self._finished_length, self._prior_abs, self._policy_abs, self._tracking_sq):
             v.zero_()
         self._tracking_steps = 0
-        return dict(zip(stats, values, strict=True))
+        out = dict(zip(stats, values, strict=True))
+        if not self._overflow_warned and any(out[f"Sim/overflow_{n}"] > 0 for n in self.overflow_counts):
+            self._overflow_warned = True
+            log.warning("MuJoCo-Warp reached a solver limit (world-steps so far: %s; sim.iterations=%d, "
+                        "sim.ls_iterations=%d); counted from now on as Sim/overflow_* and not printed again",
+                        {n: int(out[f"Sim/overflow_{n}"]) for n in self.overflow_counts}, self.sim_cfg.iterations,
+                        self.sim_cfg.ls_iterations)
+        return out
 
     @property
     def prior_weight(self) -> float:

@@ -101,3 +101,10 @@ def ground_contact_kernel(
                 body = shape_body[shape]
                 if body >= 0:
                     in_contact[world, body - world * body_count] = 1.0
+
+
+@wp.kernel
+def overflow_or_kernel(overflow: wp.array[wp.int32], accumulated: wp.array[wp.int32]):
+    """OR one substep's MuJoCo-Warp overflow bits (``OverflowType``, per world) into a per-policy-step mask."""
+    world = wp.tid()
+    accumulated[world] = accumulated[world] | overflow[world]

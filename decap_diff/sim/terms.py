@@ -2,7 +2,9 @@
 
 Rewards follow the paper's Table I (task and shaping) and Table II (imitation); where the paper and the original
 code differ, the original code's constants are used (``shared/reference/decap_method.md``) and the docstring says
-so. Every reward returns shape ``(world_count,)``; the environment multiplies by weight x control dt.
+so. Position-stage shaping against a crouched shuffle (base height, feet air time, swing height, soft joint limits,
+stand still; legged_gym's set, their targets in :class:`ShapingTargets`) is not in the paper's tables. Every reward
+returns shape ``(world_count,)``; the environment multiplies by weight x control dt.
 """
 
 from __future__ import annotations
@@ -13,6 +15,27 @@ from dataclasses import dataclass
 import torch
 
 Tensor = torch.Tensor
+
+
+@dataclass(frozen=True)
+class ShapingTargets:
+    """Targets of the shaping terms, resolved for one robot (``EnvCfg.shaping`` + the robot spec).
+
+    Attributes:
+        base_height: Base height the body should hold [m] (the spec's nominal height by default).
+        swing_height: Foot-centre height above the ground a foot in the air should reach [m].
+        air_time: Swing duration from which a touch-down earns reward [s] (shorter swings are penalised).
+        command_deadband: Commands with ‖(v_x, v_y, ω_z)‖ below this mean "stand still" [m/s, rad/s mixed].
+        joint_soft_lower: Soft lower joint limits [rad], shape (J,).
+        joint_soft_upper: Soft upper joint limits [rad], shape (J,).
+    """
+
+    base_height: float
+    swing_height: float
+    air_time: float
+    command_deadband: float
+    joint_soft_lower: Tensor
+    joint_soft_upper: Tensor
 
 
 @dataclass
@@ -46,6 +69,8 @@ class Frame:
     ref_base_height: Tensor | None = None  # (W,) ĥ [m]
     ref_foot_pos_b: Tensor | None = None  # (W, F, 3) r̂ᵉ [m]
     ref_foot_height: Tensor | None = None  # (W, F) r̂ᶻ [m]
+    foot_touchdown_air_time: Tensor | None = None  # (W, F) [s] air time of a swing ending at this step, else 0
+    shaping: ShapingTargets | None = None
 
 
 # --- observations ------------------------------------------------------------------------------------------------
@@ -163,6 +188,44 @@ def imitation_base_height_l2(f: Frame) -> Tensor:
     return (f.base_height - f.ref_base_height) ** 2
 
 
+def base_height_l2(f: Frame) -> Tensor:
+    """(h − h_target)² toward the robot's nominal base height (penalty; legged_gym's ``base_height``)."""
+    return (f.base_height - f.shaping.base_height) ** 2
+
+
+def _moving_command(f: Frame) -> Tensor:
+    """1 where the command asks to move (‖command‖ at or above the dead band), else 0; shape (W,)."""
+    return (torch.linalg.vector_norm(f.commands, dim=1) >= f.shaping.command_deadband).float()
+
+
+def feet_air_time(f: Frame) -> Tensor:
+    """Σ over feet touching down at this step of (air time − target), only while the command asks to move.
+
+    Rewards swings longer than ``shaping.air_time`` and penalises shorter ones (legged_gym's ``feet_air_time``):
+    a shuffle of short, low steps earns less than a gait that lifts its feet.
+    """
+    touchdown = (f.foot_touchdown_air_time > 0).float()
+    return torch.sum((f.foot_touchdown_air_time - f.shaping.air_time) * touchdown, dim=1) * _moving_command(f)
+
+
+def feet_swing_height_l2(f: Frame) -> Tensor:
+    """Σ over feet in the air of (foot-centre height − swing target)² (penalty; unitree_rl_gym's
+    ``feet_swing_height``)."""
+    return torch.sum((1.0 - f.foot_contact) * (f.foot_height - f.shaping.swing_height) ** 2, dim=1)
+
+
+def joint_pos_limits_l1(f: Frame) -> Tensor:
+    """Σ of how far joints are past their soft limits [rad] (penalty; legged_gym's ``dof_pos_limits``)."""
+    below = torch.clamp(f.shaping.joint_soft_lower - f.joint_pos, min=0.0)
+    above = torch.clamp(f.joint_pos - f.shaping.joint_soft_upper, min=0.0)
+    return torch.sum(below + above, dim=1)
+
+
+def stand_still_l1(f: Frame) -> Tensor:
+    """Σ|q − q_default| while the command is inside the dead band (penalty; legged_gym's ``stand_still``)."""
+    return torch.sum(torch.abs(f.joint_pos_rel), dim=1) * (1.0 - _moving_command(f))
+
+
 REWARD_TERMS: dict[str, Callable[[Frame], Tensor]] = {
     fn.__name__: fn
     for fn in (
@@ -180,10 +243,19 @@ REWARD_TERMS: dict[str, Callable[[Frame], Tensor]] = {
         imitation_foot_pos_exp,
         imitation_foot_height_exp,
         imitation_base_height_l2,
+        base_height_l2,
+        feet_air_time,
+        feet_swing_height_l2,
+        joint_pos_limits_l1,
+        stand_still_l1,
     )
 }
 
 IMITATION_TERMS = tuple(n for n in REWARD_TERMS if n.startswith("imitation_"))
+IMITATION_EXP_TERMS = tuple(n for n in IMITATION_TERMS if n.endswith("_exp"))
+"""The three exponential imitation terms: what the paper's reward-scale study (``EnvCfg.imitation_scale``) scales."""
+SHAPING_TERMS = ("base_height_l2", "feet_air_time", "feet_swing_height_l2", "joint_pos_limits_l1", "stand_still_l1")
+"""Terms that read :attr:`Frame.shaping` (the env fills it)."""
 
 
 def check_reward_names(names) -> None:

@@ -12,6 +12,8 @@ env:
     lin_vel_y: [-0.3, 0.3]
     ang_vel_z: [-0.5, 0.5]
     resample_s: 10.0
+  shaping:
+    swing_height: 0.15  # foot-centre height of a swing [m]; own choice for a 1 m biped (not tuned on a GPU yet)
   # rewards: the paper's Table I weights (EnvCfg defaults); the paper uses one table for all three robots.
 # train.collect: the default imitation grid (±0.5 m/s, ±0.25 m/s lateral, ±0.5 rad/s) lies inside these ranges.
 # sim: the defaults fit (64 contacts, 256 constraint rows per world): its 15 capsules give at most 2 contacts each

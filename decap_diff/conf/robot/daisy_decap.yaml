@@ -11,6 +11,8 @@ env:
     lin_vel_y: [-0.2, 0.2]
     ang_vel_z: [-0.3, 0.3]
     resample_s: 10.0
+  shaping:
+    swing_height: 0.08  # foot-centre height of a swing [m]; own choice, the quadrupeds' figure (not tuned on a GPU yet)
   # rewards: the paper's Table I weights (EnvCfg defaults); the paper uses one table for all three robots.
 train:
   collect:

@@ -9,3 +9,5 @@ env:
     lin_vel_y: [-0.5, 0.5]
     ang_vel_z: [-0.5, 0.5]
     resample_s: 10.0
+  shaping:
+    swing_height: 0.08  # foot-centre height of a swing [m] (unitree_rl_gym Go2); base height: the spec's 0.28 m

@@ -9,6 +9,8 @@ env:
     lin_vel_y: [-0.5, 0.5]
     ang_vel_z: [-0.5, 0.5]
     resample_s: 10.0
+  shaping:
+    swing_height: 0.08  # foot-centre height of a swing [m] (unitree_rl_gym Go2); base height: the spec's 0.28 m
 sim:
   # Numerical floor, not a robot figure: with the description's zero armature MuJoCo (dt 0.005) blew up 165 times in
   # 32 worlds x 300 steps of random torque actions (std 1); 0.005 kg·m² gave none, even at std 3 (CPU, Dec 2026).

@@ -1,0 +1,11 @@
+# @package _global_
+# Position-stage shaping on top of the paper's Table I (legged_gym-style; not in the paper): without it the Table I
+# position policy walks in a crouched shuffle (experiments/gait_quality). Targets: env.shaping (robot configs).
+# `rewards=paper` drops these terms: the paper's pure Table I position stage. The torque stage is unchanged.
+env:
+  position_rewards:
+    base_height_l2: -30.0        # toward the spec's nominal base height (Go1 0.28 m); the authors' height weight
+    feet_air_time: 1.0           # legged_gym: (air time - 0.5 s) per touch-down while commanded to move
+    feet_swing_height_l2: -20.0  # unitree_rl_gym feet_swing_height: swing feet toward env.shaping.swing_height
+    joint_pos_limits_l1: -10.0   # legged_gym dof_pos_limits, soft limits at 0.9 of the range
+    stand_still_l1: -0.5         # own choice: hold the default pose inside the command dead band
