@@ -104,6 +104,10 @@ class PlayCfg:
         min_base_height: A base height below this is a fall [m]; ``None``: where the level base's
             collision shapes reach the ground (:func:`decap_diff.metrics.collapse_height`).
         graph: Capture the physics substeps in a graph (``False`` steps them eagerly; for debugging and tests).
+        reset_joint_scale: Spawn joint angles are the default pose times U(lo, hi), drawn per world and joint from
+            ``seed``; (1, 1), the default, spawns at the default pose, as the Drake rollout does.
+        reset_base_vel: Spawn base linear and angular velocities are U(−v, v) per axis [m/s, rad/s]; 0 (default)
+            spawns standing still.
     """
 
     duration: float = 10.0
@@ -114,6 +118,8 @@ class PlayCfg:
     max_tilt: float = 1.0
     min_base_height: float | None = None
     graph: bool = True
+    reset_joint_scale: tuple[float, float] = (1.0, 1.0)
+    reset_base_vel: float = 0.0
 
     @property
     def seeds(self) -> list[int]:
@@ -310,8 +316,8 @@ def build_env(bundle: PolicyBundle, controller: str, cfg: PlayCfg) -> DeployEnv:
         imitation_rewards={},
         policy_obs=names,
         critic_obs=names,
-        reset_joint_scale=(1.0, 1.0),  # spawn standing still at the default pose, as the Drake rollout does
-        reset_base_vel=0.0,
+        reset_joint_scale=cfg.reset_joint_scale,  # by default standing still at the default pose, as in Drake
+        reset_base_vel=cfg.reset_base_vel,
         max_tilt=cfg.max_tilt,
         commands=CommandCfg(resample_s=0.0),
     )

@@ -1,5 +1,5 @@
-"""Experiment runners end to end on a tiny CPU budget (they write their files; their figures follow from the runs),
-and the gait figures against hand-worked contact sequences.
+"""Experiment runners end to end on a tiny CPU budget (they write their files; their figures follow from the runs).
+The gait figures they share with the training run's quality card are tested in ``test_quality.py``.
 
 One tiny learning-curves experiment trains the shared position stage; the other runners reuse it (``--shared``).
 """
@@ -7,13 +7,11 @@ One tiny learning-curves experiment trains the shared position stage; the other 
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -91,25 +89,3 @@ def test_gait_quality_runs_every_controller(curves, tmp_path):
         assert r["fell"] in ("True", "False")
         assert r["fall_time_s"] != "" if r["fell"] == "True" else r["duty_factor"] != ""
     assert (tmp_path / "results" / "gait_tiny.png").stat().st_size > 0
-
-
-def _gait_module():
-    spec = importlib.util.spec_from_file_location("gait_quality_run", EXPERIMENTS / "gait_quality" / "run.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_gait_figures_by_hand():
-    gait = _gait_module()
-    contact = np.array([1, 1, 0, 0, 0, 1, 1, 1, 0, 1], dtype=bool)
-    assert gait.runs_of(contact) == [(0, 2, True), (2, 5, False), (5, 8, True), (8, 9, False), (9, 10, True)]
-    height = np.array([0.02, 0.02, 0.05, 0.09, 0.04, 0.02, 0.02, 0.02, 0.03, 0.02])
-    figures = gait.foot_figures(contact, height, dt=0.1, foot_radius=0.02)
-    assert figures["duty_factor"] == pytest.approx(0.6)
-    assert figures["stance_s"] == pytest.approx(0.3)  # the one complete stance, steps 5-7
-    assert figures["swing_s"] == pytest.approx(0.2)  # swings of 0.3 and 0.1 s
-    assert figures["clearance_m"] == pytest.approx(((0.09 - 0.02) + (0.03 - 0.02)) / 2)
-    assert figures["touchdowns_per_s"] == pytest.approx(2.0)  # at steps 5 and 9, in 1 s
-    always = gait.foot_figures(np.ones(10, dtype=bool), height, dt=0.1, foot_radius=0.02)
-    assert always["duty_factor"] == 1.0 and always["touchdowns_per_s"] == 0.0 and np.isnan(always["swing_s"])

@@ -81,6 +81,10 @@ class TrainCfg:
         save_interval: Iterations between checkpoints.
         log_interval: Iterations between progress lines.
         eval_steps: Steps of the prior-free evaluation rollout after the torque stage (0 skips it).
+        quality: After the torque stage, the gait quality cards of the exported bundle's position and torque
+            controllers (``summary.json["quality"]``, :func:`decap_diff.quality.quality_card`: forward command at
+            0.8 x the training |v_x|, 16 worlds on CUDA and 2 on a CPU, 2 s settling then 8 s measured); ``false``
+            skips them.
     """
 
     iterations: int = -1
@@ -88,6 +92,7 @@ class TrainCfg:
     save_interval: int = 50
     log_interval: int = 10
     eval_steps: int = 500
+    quality: bool = True
     ppo: PPOCfg = field(default_factory=PPOCfg)
     collect: CollectCfg = field(default_factory=CollectCfg)
     learnable: LearnableUpdateCfg = field(default_factory=LearnableUpdateCfg)

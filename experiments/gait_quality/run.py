@@ -7,7 +7,8 @@ For each bundle (e.g. ``decap=runs/a/policy.pt imitation_only=runs/b/policy.pt``
 controllers (``position``: the position policy, whose rollouts are the imitation reference by construction;
 ``torque``: the torque policy alone; ``assisted``: torque policy + low-gain PD, the paper's deployment), one world
 per command of :data:`COMMANDS` (stand, walk forward, turn; fractions of the bundle's training command range) runs
-on flat ground from the standing spawn. After a transient of :data:`TRANSIENT_S`, per foot and world:
+on flat ground from the standing spawn. After a transient of :data:`decap_diff.quality.TRANSIENT_S`, per foot and
+world (the rollouts and figures are :mod:`decap_diff.quality`'s, which the training run's quality card uses too):
 
 - base height (mean, std) and its difference to the position controller's at the same command;
 - duty factor (share of time in contact), stance and swing durations, touch-downs per second;
@@ -24,111 +25,16 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from decap_diff.quality import TRANSIENT_S, figures, rollout, runs_of
+
 COMMANDS = {"stand": (0.0, 0.0, 0.0), "forward": (0.8, 0.0, 0.0), "turn": (0.0, 0.0, 0.8)}
 """Commands as fractions of the bundle's largest training command (|v_x|, |v_y|, |ω_z|)."""
-TRANSIENT_S = 2.0
-"""Seconds after the spawn that the figures leave out (the standing start and its first steps)."""
-
-
-def runs_of(flags: np.ndarray) -> list[tuple[int, int, bool]]:
-    """Maximal runs of equal values in a boolean series: (start, end exclusive, value), in order."""
-    if flags.size == 0:
-        return []
-    edges = np.flatnonzero(np.diff(flags.astype(np.int8))) + 1
-    starts = np.concatenate([[0], edges])
-    ends = np.concatenate([edges, [flags.size]])
-    return [(int(s), int(e), bool(flags[s])) for s, e in zip(starts, ends, strict=True)]
-
-
-def foot_figures(contact: np.ndarray, height: np.ndarray, dt: float, foot_radius: float) -> dict[str, float]:
-    """Gait figures of one foot from its contact flags and foot-centre heights, both shape (T,).
-
-    Only complete phases (bounded by the other phase on both sides) give durations and clearances.
-    """
-    phases = runs_of(contact)
-    inner = phases[1:-1]
-    stance = [(e - s) * dt for s, e, on in inner if on]
-    swing = [(e - s) * dt for s, e, on in inner if not on]
-    clearance = [float(height[s:e].max() - foot_radius) for s, e, on in inner if not on]
-    touchdowns = sum(1 for _, _, on in phases[1:] if on)  # every contact run after the first starts with one
-    nan = float("nan")
-    return {
-        "duty_factor": float(contact.mean()),
-        "stance_s": float(np.mean(stance)) if stance else nan,
-        "swing_s": float(np.mean(swing)) if swing else nan,
-        "clearance_m": float(np.mean(clearance)) if clearance else nan,
-        "touchdowns_per_s": touchdowns / (contact.size * dt),
-    }
-
-
-def rollout(bundle, controller: str, commands: np.ndarray, seconds: float, device: str) -> dict[str, np.ndarray]:
-    """One world per command, the controller's networks in the loop; per-step traces (T, W, ...) and falls."""
-    from decap_diff.metrics import collapse_height, roll_pitch_yaw
-    from decap_diff.play import REQUIRED_NETWORKS, PlayCfg, build_env, policy_observation
-
-    cfg = PlayCfg(duration=seconds, worlds=len(commands), device=device)
-    env = build_env(bundle, controller, cfg)
-    spec, dev = env.spec, env.torch_device
-    to_env = [bundle.joint_names.index(n) for n in spec.joint_names]
-    networks = REQUIRED_NETWORKS[controller]
-    actors = {name: bundle.actor(name).to(dev) for name in networks}
-    own_last = {name: torch.zeros(env.num_envs, bundle.joint_count, device=dev) for name in networks[1:]}
-    env.set_commands(torch.as_tensor(commands, dtype=torch.float32, device=dev))
-    min_height = collapse_height(spec)
-    trace = {k: [] for k in ("base_height", "foot_height", "foot_contact", "joint_pos_rel", "lin_vel", "rpy")}
-    with torch.no_grad():
-        for _ in range(round(seconds / bundle.control_dt)):
-            raw = {name: torch.clamp(actors[name](policy_observation(env, bundle, own_last.get(name))),
-                                     -bundle.action_clip, bundle.action_clip) for name in networks}
-            if controller == "assisted":
-                env.assist_target.copy_(bundle.action_command("position", raw["position"])[:, to_env])
-            own_last.update({name: raw[name] for name in own_last})
-            env.step(raw[networks[0]][:, to_env])
-            f = env.frame
-            for key, value in (("base_height", f.base_height), ("foot_height", f.foot_height),
-                               ("foot_contact", f.foot_contact > 0), ("joint_pos_rel", f.joint_pos_rel),
-                               ("lin_vel", f.base_lin_vel_b)):
-                trace[key].append(value.detach().to("cpu", copy=True).numpy())
-            trace["rpy"].append(roll_pitch_yaw(f.base_quat_w.detach().to("cpu", copy=True).numpy()))
-    out = {k: np.stack(v) for k, v in trace.items()}
-    tilt = np.abs(out["rpy"][..., :2]).max(axis=-1)
-    fell = (out["base_height"] < min_height) | (tilt > cfg.max_tilt) | ~np.isfinite(out["base_height"])
-    out["fall_step"] = np.where(fell.any(axis=0), fell.argmax(axis=0), fell.shape[0])
-    return out
-
-
-def figures(trace: dict[str, np.ndarray], world: int, dt: float, spec) -> dict:
-    """Figures of one world after the transient (nothing but the fall time when it fell before)."""
-    start = round(TRANSIENT_S / dt)
-    end = int(trace["fall_step"][world])
-    fell = end < trace["base_height"].shape[0]
-    row = {"fell": fell, "fall_time_s": (end + 1) * dt if fell else ""}
-    if end - start < round(1.0 / dt):  # less than a second of gait to measure
-        return row
-    window = slice(start, end)
-    feet = {foot: foot_figures(trace["foot_contact"][window, world, i], trace["foot_height"][window, world, i], dt,
-                               spec.foot_radius) for i, foot in enumerate(spec.feet)}
-    rpy = trace["rpy"][window, world]
-    row.update({
-        "base_height_mean": float(trace["base_height"][window, world].mean()),
-        "base_height_std": float(trace["base_height"][window, world].std()),
-        "vx_mean": float(trace["lin_vel"][window, world, 0].mean()),
-        "posture_rms_rad": float(np.sqrt((trace["joint_pos_rel"][window, world] ** 2).mean())),
-        "roll_abs_mean": float(np.abs(rpy[:, 0]).mean()),
-        "pitch_abs_mean": float(np.abs(rpy[:, 1]).mean()),
-        **{key: float(np.nanmean([f[key] for f in feet.values()])) if any(
-            math.isfinite(f[key]) for f in feet.values()) else float("nan")
-           for key in ("duty_factor", "stance_s", "swing_s", "clearance_m", "touchdowns_per_s")},
-        "feet": feet,
-    })
-    return row
 
 
 def plot(label: str, traces: dict[str, dict], dt: float, spec, path: Path) -> None:
