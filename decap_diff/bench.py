@@ -73,14 +73,25 @@ def train_iterations(env, iterations: int) -> dict:
     return {"policy_steps_per_s": steps / elapsed, "iteration_s": elapsed / iterations, "stage_fps_mean": result.fps}
 
 
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m decap_diff.bench", description=__doc__.split("\n")[0])
     parser.add_argument("mode", choices=("physics", "env", "train"))
     parser.add_argument("--robot", default="go1")
     parser.add_argument("--action-mode", default="decap_torque", choices=("position", "torque", "decap_torque"))
     parser.add_argument("--device", default="", help="cuda, cuda:N or cpu (default: CUDA when present)")
-    parser.add_argument("--worlds", type=int, default=4096)
-    parser.add_argument("--steps", type=int, default=200, help="env steps to time (iterations for train)")
+    parser.add_argument("--worlds", type=_positive_int, default=4096)
+    parser.add_argument("--steps", type=_positive_int, default=200, help="env steps to time (iterations for train)")
+    parser.add_argument("--iterations", type=_positive_int, default=None,
+                        help="MuJoCo-Warp solver iterations (default: SimCfg's)")
+    parser.add_argument("--ls-iterations", type=_positive_int, default=None,
+                        help="MuJoCo-Warp line-search iterations (default: SimCfg's)")
     parser.add_argument("--json", default="", help="write the result here")
     args = parser.parse_args(argv)
 
@@ -97,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     if device == "cpu":
         torch.set_num_threads(1)  # see decap_diff.train: the thread pool contends with Warp on small machines
     sim = SimCfg(device=device, world_count=args.worlds)
+    sim = replace(sim, **{k: v for k, v in (("iterations", args.iterations), ("ls_iterations", args.ls_iterations))
+                          if v is not None})
     reference = schedule = None
     if args.action_mode == "decap_torque":
         from decap_diff.imitation import standing_reference
@@ -116,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
         "worlds": args.worlds,
         "decimation": sim.decimation,
         "dt": sim.dt,
+        "iterations": sim.iterations,
+        "ls_iterations": sim.ls_iterations,
         "steps": args.steps,
         "raw_policy_steps_per_s": raw,
     }
@@ -128,6 +143,10 @@ def main(argv: list[str] | None = None) -> int:
         env._reset_worlds(torch.ones(env.num_envs, dtype=torch.bool, device=env.torch_device))
         result.update(train_iterations(env, max(1, args.steps)))
     result["ratio"] = result["policy_steps_per_s"] / raw
+    # share of the timed env steps' world-steps in which the solver hit a limit (raw physics steps are not counted)
+    stats = env.pop_episode_stats()
+    counted = max(env.global_step, 1) * env.num_envs
+    result["solver_limit_share"] = {name: stats[f"Sim/overflow_{name}"] / counted for name in env.overflow_counts}
     result["bench_s"] = time.perf_counter() - t_build
     text = json.dumps(result, indent=2)
     print(text)

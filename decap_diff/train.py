@@ -64,13 +64,23 @@ def resolve_scale(cfg: Config, dist: DistInfo = SINGLE) -> Scale:
 
 
 def git_commit() -> str:
-    """The commit of the code being run, or ``unknown`` outside a git checkout."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "--verify", "HEAD"], cwd=REPO, capture_output=True, text=True,
-                             timeout=5)
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
+    """The commit of the code being run, with ``+dirty`` when tracked files differ from it.
+
+    Outside a git checkout (a copy of the working tree, as GPU machines receive it) the commit comes from the
+    environment variable ``DECAP_DIFF_COMMIT`` if set, else ``unknown``.
+    """
+
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, timeout=5)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return out.stdout.strip() if out.returncode == 0 else None
+
+    commit = git("rev-parse", "--verify", "HEAD")
+    if not commit:
+        return os.environ.get("DECAP_DIFF_COMMIT", "").strip() or "unknown"
+    return commit + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
 
 
 def _sim_cfg(cfg: Config, scale: Scale, world_count: int | None = None):
@@ -108,7 +118,7 @@ def _ppo_stage(cfg: Config, scale: Scale, run_dir: Path, name: str, env, writer,
     stage_dir = run_dir / name
     alg = build_ppo(env, cfg.train.ppo, cfg.train.seed + scale.dist.rank, scale.dist)
     hook = make_hook(alg) if make_hook is not None else None
-    start = 0
+    start, resumed_wall_s = 0, 0.0
     checkpoint = stage_dir / "checkpoint.pt"
     if cfg.resume and checkpoint.exists():
         state = load_checkpoint(checkpoint)
@@ -118,10 +128,11 @@ def _ppo_stage(cfg: Config, scale: Scale, run_dir: Path, name: str, env, writer,
         if env.schedule is not None and state.get("schedule") is not None:
             env.schedule.load_state_dict(state["schedule"])
         start = state["iteration"]
+        resumed_wall_s = float(state.get("stage_wall_s", 0.0))
         print(f"[{name}] resuming from iteration {start} ({checkpoint})", flush=True)
     result = train_stage(env, alg, name, scale.iterations, stage_dir, writer, start_iteration=start,
                          save_interval=cfg.train.save_interval, log_interval=cfg.train.log_interval,
-                         between_iterations=hook, dist=scale.dist)
+                         between_iterations=hook, dist=scale.dist, resumed_wall_s=resumed_wall_s)
     record = {k: v for k, v in asdict(result).items() if k != "last_stats"}
     record["final_stats"] = result.last_stats
     if scale.dist.is_main:
@@ -152,13 +163,16 @@ def collect(cfg: Config, scale: Scale, run_dir: Path, actor=None):
 
     grid = np.array(np.meshgrid(cfg.train.collect.lin_vel_x, cfg.train.collect.lin_vel_y,
                                 cfg.train.collect.ang_vel_z, indexing="ij")).reshape(3, -1).T
+    T = scale.collect_steps
+    # The episode is made one step longer than the collection, so that no time-out reset lands inside it: a reset
+    # at the last step would record the re-spawned robot (the default pose at spawn height) as the reference.
     env_cfg = replace(_env_cfg(cfg, "position"), reset_joint_scale=(1.0, 1.0), reset_base_vel=0.0,
-                      commands=replace(cfg.env.commands, resample_s=0.0))
+                      commands=replace(cfg.env.commands, resample_s=0.0),
+                      episode_length_s=(T + 1) * cfg.sim.control_dt)
     env = LeggedEnv(env_cfg, _sim_cfg(cfg, scale, len(grid)), seed=cfg.train.seed)
     if actor is None:
         actor = _load_position_actor(cfg, scale, run_dir, env)
     env.set_commands(torch.as_tensor(grid, dtype=torch.float32, device=env.torch_device))
-    T = scale.collect_steps
     records = {k: [] for k in ("q", "h", "ee", "fz")}
     fell = torch.zeros(env.num_envs, dtype=torch.bool, device=env.torch_device)
     obs = env.get_observations()
@@ -182,7 +196,8 @@ def collect(cfg: Config, scale: Scale, run_dir: Path, actor=None):
         q_ref=stack["q"], base_height=stack["h"], ee_pos_body=stack["ee"], foot_height=stack["fz"],
         cmd_lin_vel=np.repeat(commands[:, None, :2], T, axis=1), cmd_ang_vel=np.repeat(commands[:, None, 2], T, axis=1),
         meta={"robot": env.spec.name, "joint_names": env.spec.joint_names, "foot_names": list(env.spec.feet),
-              "dt": env.sim_cfg.control_dt, "source_policy": str(run_dir / "position" / "checkpoint.pt"),
+              "dt": env.sim_cfg.control_dt, "source_policy": str(Path(cfg.position_policy) if cfg.position_policy
+                                                        else run_dir / "position" / "checkpoint.pt"),
               "seed": cfg.train.seed, "commands": commands.tolist(), "fell": int(fell.sum())},
     )
     path = save_imitation(data, run_dir / "imitation.npz")
@@ -308,7 +323,7 @@ def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
 def run(cfg: Config, run_dir: Path) -> dict:
     """Run the configured stages in ``run_dir``; returns the summary (also written to ``summary.json``)."""
     from decap_diff import distributed
-    from decap_diff.imitation import load_imitation
+    from decap_diff.imitation import load_reference
     from decap_diff.priors import make_schedule
     from decap_diff.robots import get_spec
     from decap_diff.sim.env import LeggedEnv
@@ -354,7 +369,9 @@ def run(cfg: Config, run_dir: Path) -> dict:
                 env = LeggedEnv(_env_cfg(cfg, "position"), _sim_cfg(cfg, scale), seed=cfg.train.seed + dist.rank)
                 out = _ppo_stage(cfg, scale, run_dir, "position", env, writer)
                 position_alg = out["alg"]
-                summary["stages"]["position"] = {**out["record"], "wall_s": time.time() - t0}
+                # wall_s: this segment (setup included) plus the training time of the segments before a resume
+                summary["stages"]["position"] = {**out["record"],
+                                                 "wall_s": time.time() - t0 + out["record"]["resumed_wall_s"]}
                 if dist.is_main:
                     _write_json(summary_path, summary)
                 del env
@@ -371,14 +388,15 @@ def run(cfg: Config, run_dir: Path) -> dict:
         if "torque" in stages:
             t0 = time.time()
             imitation_path = Path(cfg.imitation) if cfg.imitation else run_dir / "imitation.npz"
-            reference = load_imitation(imitation_path, spec.name, spec.joint_names, list(spec.feet))
+            reference = load_reference(imitation_path, spec, cfg.sim.control_dt)
             schedule = make_schedule(cfg.prior)
             env = LeggedEnv(_env_cfg(cfg, "decap_torque"), _sim_cfg(cfg, scale), reference=reference,
                             schedule=schedule, seed=cfg.train.seed + dist.rank)
             out = _ppo_stage(cfg, scale, run_dir, "torque", env, writer,
                              make_hook=lambda alg: _schedule_hook(env, alg, cfg, dist))
             torque_alg = out["alg"]
-            record = {**out["record"], "wall_s": time.time() - t0, "final_prior_weight": env.prior_weight,
+            record = {**out["record"], "wall_s": time.time() - t0 + out["record"]["resumed_wall_s"],
+                      "final_prior_weight": env.prior_weight,
                       "imitation_joint_rmse": out["record"]["final_stats"].get("Imitation/joint_rmse")}
             if dist.is_main and cfg.train.eval_steps > 0:
                 torque_alg.eval_mode()
@@ -390,6 +408,10 @@ def run(cfg: Config, run_dir: Path) -> dict:
             summary["stages"]["torque"] = record
             summary["policy"] = record["policy"]
             summary["imitation"] = str(imitation_path)
+            summary.pop("quality", None)  # a resumed run's cards described the previous policy
+            if dist.is_main and cfg.train.quality:
+                _write_json(summary_path, summary)  # the trained policy's record first: the cards take a while
+                summary["quality"] = quality_cards(Path(record["policy"]), scale.device, cfg.train.seed)
     finally:
         if writer is not None:
             writer.close()
@@ -398,6 +420,30 @@ def run(cfg: Config, run_dir: Path) -> dict:
         _write_json(summary_path, summary)
         _print_summary(summary)
     return summary
+
+
+def quality_cards(policy: Path, device: str, seed: int = 0) -> dict:
+    """The gait quality cards of an exported bundle (:func:`decap_diff.quality.quality_card`).
+
+    Args:
+        policy: The bundle (``policy.pt``).
+        device: Device of the card's worlds.
+        seed: Seed of their spawn noise.
+
+    Returns:
+        ``{"position": card or None (no position network), "torque": card}``; ``{"error": message}`` when a card
+        fails (logged as a warning: the card is a diagnostic, the policy is already saved).
+    """
+    from decap_diff.policies.bundle import load_bundle
+    from decap_diff.quality import quality_card
+
+    try:
+        bundle = load_bundle(policy)
+        return {name: quality_card(bundle, name, device=device, seed=seed) if name in bundle.networks else None
+                for name in ("position", "torque")}
+    except Exception as exc:  # any failure of the diagnostic must leave the trained policy and its summary intact
+        log.warning("quality card of %s failed: %s: %s", policy, type(exc).__name__, exc, exc_info=True)
+        return {"error": f"{type(exc).__name__}: {exc}"}
 
 
 def _position_alg_for_export(cfg: Config, scale: Scale, run_dir: Path, env):
@@ -434,6 +480,13 @@ def _print_summary(summary: dict) -> None:
         lines.append(f"  {name}: " + ", ".join(parts))
     if "policy" in summary:
         lines.append(f"  policy: {summary['policy']}")
+    from decap_diff.quality import format_card
+
+    for name, card in (summary.get("quality") or {}).items():
+        if name == "error":
+            lines.append(f"  quality: failed ({card})")
+        else:
+            lines.append(f"  quality {name}: " + (format_card(card) if card is not None else f"no {name} network"))
     print("\n".join(lines), flush=True)
 
 

@@ -69,7 +69,7 @@ def test_run_directory_holds_every_artifact(run_dir):
 def test_summary_has_the_documented_keys(summary, run_dir):
     assert summary["device"] == "cpu"
     assert summary["world_count"] == 2
-    assert re.fullmatch(r"[0-9a-f]{40}|unknown", summary["git_commit"])
+    assert re.fullmatch(r"[0-9a-f]{40}(\+dirty)?|unknown", summary["git_commit"])
     assert Path(summary["policy"]) == run_dir / "policy.pt"
     assert Path(summary["imitation"]) == run_dir / "imitation.npz"
     for stage in ("position", "torque"):
@@ -83,6 +83,12 @@ def test_summary_has_the_documented_keys(summary, run_dir):
     # exponential schedule, 2 iterations x 4 steps = 8 policy steps: w = 0.99^(8/100)
     assert torque["final_prior_weight"] == pytest.approx(0.99 ** (8 / 100), rel=1e-6)
     assert summary["stages"]["collect"]["steps"] == 10
+    from decap_diff.quality import CARD_KEYS
+
+    assert set(summary["quality"]) == {"position", "torque"}, summary["quality"]  # both cards, no "error"
+    for card in summary["quality"].values():
+        assert set(CARD_KEYS) <= set(card) and card["worlds"] == 2
+        assert 0.0 <= card["falls_per_world"] <= 1.0
 
 
 def test_config_yaml_is_the_resolved_config(run_dir):

@@ -126,6 +126,7 @@ class StageResult:
     last_stats: dict
     param_digests: list[str] = field(default_factory=list)
     params_in_sync: bool = True
+    resumed_wall_s: float = 0.0  # training-loop seconds of the segments before a resume (included in wall_s)
 
 
 def _mean(values: list[float]) -> float | None:
@@ -142,7 +143,8 @@ def _format_eta(seconds: float) -> str:
 
 def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, start_iteration: int = 0,
                 save_interval: int = 50, log_interval: int = 10,
-                between_iterations: Callable[[int, dict], dict] | None = None, dist: DistInfo = SINGLE) -> StageResult:
+                between_iterations: Callable[[int, dict], dict] | None = None, dist: DistInfo = SINGLE,
+                resumed_wall_s: float = 0.0) -> StageResult:
     """Run PPO for ``iterations`` iterations, logging to ``writer`` and checkpointing into ``out_dir``.
 
     Args:
@@ -159,6 +161,8 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
             (schedule feedback hooks live there).
         dist: This process's place in a torchrun job: the statistics are the job's (reduced over the ranks), the
             FPS the whole job's, and only rank 0 writes checkpoints and prints.
+        resumed_wall_s: Training-loop seconds already spent before ``start_iteration`` (a resumed run's earlier
+            segments, from the checkpoint): the stage's ``wall_s`` and the checkpoints count them too.
     """
     if dist.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -204,26 +208,32 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
         if not dist.is_main:
             continue
         if done % save_interval == 0 or done == iterations:
-            save_checkpoint(out_dir / "checkpoint.pt", alg, done, env)
+            save_checkpoint(out_dir / "checkpoint.pt", alg, done, env,
+                            {"stage_wall_s": resumed_wall_s + time.time() - stage_start})
         if done % log_interval == 0 or done == iterations or it == start_iteration:
             elapsed = time.time() - stage_start
             eta = elapsed / (done - start_iteration) * (iterations - done)
             extra = f" | w {stats['Prior/weight']:.3f}" if "Prior/weight" in stats else ""
             if "Imitation/joint_rmse" in stats:
                 extra += f" | q rmse {stats['Imitation/joint_rmse']:.3f}"
-            print(f"[{name}] it {done}/{iterations} | {fps / 1e3:.1f}k steps/s | reward {episode_reward:.3f} "
-                  f"| ep len {stats.get('Episode/length', 0):.0f}{extra} | ETA {_format_eta(eta)}", flush=True)
+            if stats.get("Episode/finished", 0) > 0:
+                episodes = f"reward {episode_reward:.3f} | ep len {stats['Episode/length']:.0f}"
+            else:  # no episode ended in this iteration: there is no episode figure to show
+                episodes = "reward - | ep len -"
+            print(f"[{name}] it {done}/{iterations} | {fps / 1e3:.1f}k steps/s | {episodes}{extra} "
+                  f"| ETA {_format_eta(eta)}", flush=True)
     digests = dist.gather_objects(state_digest(alg._raw_actor.state_dict(), alg._raw_critic.state_dict()))
     if len(set(digests)) > 1 and dist.is_main:
         log.warning("[%s] the ranks ended with different networks: %s", name, digests)
     window = slice(-10, None)
     return StageResult(
         iterations=iterations,
-        wall_s=time.time() - stage_start,
+        wall_s=resumed_wall_s + time.time() - stage_start,
         fps=fps_sum / max(fps_count, 1),
         mean_reward=_mean(rewards_window[window]),
         mean_episode_length=_mean(lengths_window[window]),
         last_stats=stats,
         param_digests=digests,
         params_in_sync=len(set(digests)) == 1,
+        resumed_wall_s=resumed_wall_s,
     )
