@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     # share of the timed env steps' world-steps in which the solver hit a limit (raw physics steps are not counted)
     stats = env.pop_episode_stats()
     counted = max(env.global_step, 1) * env.num_envs
-    result["solver_limit_share"] = {name: stats[f"Sim/overflow_{name}"] / counted for name in env.overflow_counts}
+    result["solver_limit_share"] = {name: stats[f"Sim/overflow_{name}"] / counted for name in env.overflow_names}
     result["bench_s"] = time.perf_counter() - t_build
     text = json.dumps(result, indent=2)
     print(text)

@@ -55,6 +55,31 @@ def command_schedule(seed: int, duration: float, command_range: Sequence[float] 
     return [CommandSegment(name, float(edges[i]), float(edges[i + 1]), cmd) for i, (name, cmd) in enumerate(commands)]
 
 
+def constant_schedule(duration: float, command: Sequence[float]) -> list[CommandSegment]:
+    """One command held for the whole rollout (for policies trained at one command, e.g. on a single reference).
+
+    Args:
+        duration: Rollout length [s].
+        command: (v_x [m/s], v_y [m/s], ω_z [rad/s]).
+    """
+    vx, vy, wz = (float(v) for v in command)
+    return [CommandSegment("constant", 0.0, float(duration), (vx, vy, wz))]
+
+
+def parse_constant_command(text: str) -> tuple[float, float, float]:
+    """``constant:VX,VY,WZ`` -> (v_x, v_y, ω_z); raises ``ValueError`` naming the expected form."""
+    prefix = "constant:"
+    if not text.startswith(prefix):
+        raise ValueError(f"commands must be 'constant:VX,VY,WZ', got {text!r}")
+    try:
+        values = tuple(float(v) for v in text[len(prefix):].split(","))
+    except ValueError:
+        raise ValueError(f"commands must be 'constant:VX,VY,WZ' with three numbers, got {text!r}") from None
+    if len(values) != 3 or not all(np.isfinite(values)):
+        raise ValueError(f"commands must be 'constant:VX,VY,WZ' with three finite numbers, got {text!r}")
+    return values  # type: ignore[return-value]
+
+
 def command_at(schedule: Sequence[CommandSegment], t: float) -> np.ndarray:
     """The command active at time ``t`` [s], shape (3,) (the last segment's after the end)."""
     for segment in schedule:

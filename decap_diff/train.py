@@ -66,8 +66,9 @@ def resolve_scale(cfg: Config, dist: DistInfo = SINGLE) -> Scale:
 def git_commit() -> str:
     """The commit of the code being run, with ``+dirty`` when tracked files differ from it.
 
-    Outside a git checkout (a copy of the working tree, as GPU machines receive it) the commit comes from the
-    environment variable ``DECAP_DIFF_COMMIT`` if set, else ``unknown``.
+    ``DECAP_DIFF_COMMIT``, when set, is taken as it is: a copy of the working tree (as a GPU machine receives it)
+    may carry a stale ``.git`` whose HEAD is not the code that runs. Outside a git checkout and without it:
+    ``unknown``.
     """
 
     def git(*args: str) -> str | None:
@@ -77,9 +78,12 @@ def git_commit() -> str:
             return None
         return out.stdout.strip() if out.returncode == 0 else None
 
+    given = os.environ.get("DECAP_DIFF_COMMIT", "").strip()
+    if given:
+        return given
     commit = git("rev-parse", "--verify", "HEAD")
     if not commit:
-        return os.environ.get("DECAP_DIFF_COMMIT", "").strip() or "unknown"
+        return "unknown"
     return commit + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
 
 

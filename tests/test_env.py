@@ -410,24 +410,36 @@ def test_shaping_terms_stay_out_of_torque_modes(decap_env):
     assert not set(SHAPING_TERMS) & set(decap_env.reward_weights)
 
 
-def test_air_time_is_measured_from_lift_off_to_touch_down(shaped_env):
-    # Foot 0 of world 0: contact, 2 steps in the air, contact -> the touch-down step reports 3 control periods
-    # (0.06 s) and the step after it 0; other feet stay on the ground and report nothing.
-    import dataclasses
+def test_air_time_is_measured_from_lift_off_to_touch_down():
+    # The kernel the substep graph runs once per policy step, on hand-made contact flags (2 worlds, 2 bodies = the
+    # feet, dt 0.02). Foot 0 of world 0: contact, 2 steps in the air, contact -> the touch-down step reports 3
+    # control periods (0.06 s), every other step 0; feet that stay on the ground report nothing.
+    import warp as wp
 
-    env = shaped_env
-    env.foot_air_time.zero_()
-    env.last_foot_contact.fill_(True)
+    from decap_diff.sim.kernels import foot_air_time_kernel
+
+    air = wp.zeros((2, 2), dtype=float, device="cpu")
+    last = wp.ones((2, 2), dtype=float, device="cpu")
+    out = wp.zeros((2, 2), dtype=float, device="cpu")
+    feet = wp.array([0, 1], dtype=wp.int32, device="cpu")
     reported = []
     for foot0 in (1.0, 0.0, 0.0, 1.0, 1.0):
-        contact = torch.ones(env.num_envs, 4)
-        contact[0, 0] = foot0
-        env.frame = dataclasses.replace(env.frame, foot_contact=contact)
-        env._update_air_time()
-        reported.append(env.frame.foot_touchdown_air_time.clone())
+        contact = wp.array([[foot0, 1.0], [1.0, 1.0]], dtype=float, device="cpu")
+        wp.launch(foot_air_time_kernel, dim=(2, 2), inputs=[contact, feet, 0.02], outputs=[air, last, out],
+                  device="cpu")
+        reported.append(out.numpy().copy())
     assert [float(r[0, 0]) for r in reported] == pytest.approx([0.0, 0.0, 0.0, 0.06, 0.0])
-    assert all(float(r.abs().sum() - r[0, 0].abs()) == 0.0 for r in reported)
-    env.step(torch.zeros(env.num_envs, env.num_actions))  # leave the env in a stepped state
+    assert all(float(np.abs(r).sum() - abs(r[0, 0])) == 0.0 for r in reported)
+    assert air.numpy()[0, 0] == 0.0 and last.numpy()[0, 0] == 1.0
+
+
+def test_touchdown_air_time_reaches_the_frame(shaped_env):
+    # In the env the same figure is a view the rewards read; a reset world starts on the ground with no air time.
+    env = shaped_env
+    env.step(torch.zeros(env.num_envs, env.num_actions))
+    assert env.frame.foot_touchdown_air_time.data_ptr() == env.foot_touchdown_air_time.data_ptr()
+    env._reset_worlds(torch.tensor([True, False, False, False]))
+    assert float(env.foot_air_time[0].abs().sum()) == 0.0 and bool((env.last_foot_contact[0] == 1.0).all())
 
 
 def test_a_blown_up_world_recovers_after_one_reset(shaped_env):

@@ -33,6 +33,15 @@ def _levels(text: str) -> list[int]:
     return sorted(dict.fromkeys(levels))
 
 
+def _commands(text: str) -> tuple[float, float, float]:
+    from decap_diff.commands import parse_constant_command
+
+    try:
+        return parse_constant_command(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def _command_range(text: str) -> tuple[float, float, float]:
     try:
         values = tuple(float(item) for item in text.split(","))
@@ -70,6 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "heightfield (boards; heightfields build one box per column and are slow in Drake)")
     parser.add_argument("--terrain-size", type=_positive(float), default=None,
                         help="terrain side [m] (default: 2 + the distance the commands can cover)")
+    parser.add_argument("--commands", type=_commands, default=None, metavar="constant:VX,VY,WZ",
+                        help="hold one command for the whole rollout instead of the seeded forward, lateral, turn, "
+                             "stop schedule (for policies trained at one command)")
     parser.add_argument("--command-range", type=_command_range, default=None,
                         help="largest |v_x| [m/s], |v_y| [m/s], |ω_z| [rad/s] of the commands, e.g. 0.5,0.25,0.5 "
                         "(default: the training ranges in the bundle's config, else 0.5,0.25,0.5)")
@@ -125,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
             command_range, range_source = RolloutCfg.command_range, "default"
         cfg = RolloutCfg(duration=args.duration, dt=args.dt, terrain_kind=args.terrain, terrain_size=args.terrain_size,
                          command_range=tuple(command_range), max_tilt=args.max_tilt,
-                         min_base_height=args.min_base_height)
+                         min_base_height=args.min_base_height, constant_command=args.commands)
         # Build each controller's plant once here so that a joint or gain problem stops before the sweep.
         decimation = policy.control_dt / cfg.dt
         if abs(decimation - round(decimation)) > 1e-6 or round(decimation) < 1:
@@ -169,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
                 "controllers": names, "terrain_kind": cfg.terrain_kind, "terrain_side": cfg.terrain_side(),
                 "terrain_cell": cfg.terrain_cell, "command_range": list(cfg.command_range),
                 "command_range_source": range_source,
+                "constant_command": list(cfg.constant_command) if cfg.constant_command is not None else None,
                 "max_tilt": cfg.max_tilt, "min_base_height": cfg.base_height_threshold(get_spec(policy.robot)),
                 "contact": "point, SAP", "rerun": rerun[3] if rerun else None}
     perf = performance(results, wall, min(jobs, len(tasks)))

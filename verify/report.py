@@ -113,9 +113,11 @@ def markdown(report: Mapping[str, Any]) -> str:
         f"- rollouts: {settings['duration']} s at dt {settings['dt']} s (point contact, SAP), control dt "
         f"{policy.get('control_dt')} s, seeds {settings['seeds']}, levels {settings['levels']} "
         f"(level 0 flat, otherwise `{settings['terrain_kind']}`, {settings['terrain_side']} m square)",
-        f"- commands: forward, lateral, turn, stop segments, seeded magnitudes of 0.6-1.0 x the range (|v_x|, |v_y|, "
-        f"|ω_z|) <= {tuple(settings['command_range'])} ({settings['command_range_source']}); a fall is a "
-        f"termination-link contact, |roll| or "
+        (f"- commands: one command {tuple(settings['constant_command'])} held for the whole rollout"
+         if settings.get("constant_command") else
+         f"- commands: forward, lateral, turn, stop segments, seeded magnitudes of 0.6-1.0 x the range (|v_x|, |v_y|, "
+         f"|ω_z|) <= {tuple(settings['command_range'])} ({settings['command_range_source']})")
+        + "; a fall is a termination-link contact, |roll| or "
         f"|pitch| > {settings['max_tilt']} rad, or base height < {settings['min_base_height']:.3f} m",
         "",
         "| controller | level | falls | survived [s] | v err [m/s] | ω err [rad/s] | roll RMS [rad] | "

@@ -33,7 +33,13 @@ from typing import Any
 
 import numpy as np
 
-from decap_diff.commands import DEFAULT_COMMAND_RANGE, CommandSegment, command_at, command_schedule  # noqa: F401
+from decap_diff.commands import (  # noqa: F401
+    DEFAULT_COMMAND_RANGE,
+    CommandSegment,
+    command_at,
+    command_schedule,
+    constant_schedule,
+)
 from decap_diff.metrics import RolloutSamples as _Samples
 from decap_diff.metrics import collapse_height, rollout_metrics
 from decap_diff.metrics import fall_reason as _shared_fall_reason
@@ -67,6 +73,8 @@ class RolloutCfg:
         min_base_height: Base height above the ground under it below which the robot has fallen [m]; ``None``:
             where the level base's collision shapes reach the ground (:func:`decap_diff.metrics.collapse_height`).
         keep_trace: Keep the per-step traces (time, attitude, velocities, commands) in the result.
+        constant_command: Hold this (v_x, v_y, ω_z) for the whole rollout instead of the seeded forward, lateral,
+            turn, stop schedule; None keeps the schedule.
     """
 
     duration: float = 10.0
@@ -78,6 +86,7 @@ class RolloutCfg:
     max_tilt: float = 1.0
     min_base_height: float | None = None
     keep_trace: bool = False
+    constant_command: tuple[float, float, float] | None = None
 
     def base_height_threshold(self, spec: RobotSpec) -> float:
         """Base height above the ground below which the robot has fallen [m] (see ``min_base_height``)."""
@@ -89,6 +98,8 @@ class RolloutCfg:
         """Side of the square terrain grid [m] (see ``terrain_size``)."""
         if self.terrain_size is not None:
             side = self.terrain_size
+        elif self.constant_command is not None:  # the whole rollout at one speed, in any direction from the spawn
+            side = 2.0 * (1.0 + math.hypot(*self.constant_command[:2]) * self.duration)
         else:
             side = 2.0 * (1.0 + 0.25 * max(self.command_range[:2]) * self.duration)
         cells = math.ceil(side / (2.0 * self.terrain_cell) - 1e-9) * 2
@@ -367,7 +378,8 @@ def run_rollout(policy: DeployPolicy, controller: ControllerKind | str, level: i
     termination = {int(plant.GetBodyByName(name, twin.robot).index()): name for name in spec.termination_links}
     world = int(plant.world_body().index())
     min_height = cfg.base_height_threshold(spec)
-    schedule = command_schedule(seed, cfg.duration, cfg.command_range)
+    schedule = (constant_schedule(cfg.duration, cfg.constant_command) if cfg.constant_command is not None
+                else command_schedule(seed, cfg.duration, cfg.command_range))
     if recorder is not None:
         recorder.start(twin, spec, terrain, policy, law.kind.value, schedule)
     cpu_built = time.process_time()

@@ -243,6 +243,7 @@ class LeggedEnv:
         bits = mujoco_warp.OverflowType
         self._overflow_bits = {"ls_iterations": int(bits.LS_ITERATIONS), "iterations": int(bits.ITERATIONS),
                                "capacity": int(bits.ALL & ~bits.LS_ITERATIONS & ~bits.ITERATIONS)}
+        self.overflow_names = tuple(self._overflow_bits)
         self._overflow_warned = False
         self.state_0, self.state_1 = self.model.state(), self.model.state()
         self.control = self.model.control()
@@ -273,8 +274,14 @@ class LeggedEnv:
         self._wp_kp, self._wp_kd = wp_array(kp), wp_array(kd)
         self._wp_contact = wp.zeros((W, layout.body_count), dtype=float, device=wdev)
         self._wp_reset_mask = wp.zeros(W, dtype=bool, device=wdev)
-        self._wp_solver_reset_mask = wp.zeros(W + 1, dtype=bool, device=wdev)  # Newton's: one more, for world -1
         self._wp_overflow = wp.zeros(W, dtype=wp.int32, device=wdev)
+        self._wp_overflow_bits = wp.array(list(self._overflow_bits.values()), dtype=wp.int32, device=wdev)
+        self._wp_overflow_counts = wp.zeros(len(self._overflow_bits), dtype=wp.int32, device=wdev)
+        F = len(spec.feet)
+        self._wp_foot_body = wp.array(np.asarray(layout.foot_bodies, dtype=np.int32), dtype=wp.int32, device=wdev)
+        self._wp_air_time = wp.zeros((W, F), dtype=float, device=wdev)
+        self._wp_last_contact = wp.ones((W, F), dtype=float, device=wdev)
+        self._wp_touchdown_air = wp.zeros((W, F), dtype=float, device=wdev)
 
         view = wp.to_torch
         self.tau_ff, self.q_target = view(self._wp_tau_ff), view(self._wp_q_target)
@@ -282,8 +289,12 @@ class LeggedEnv:
         self.pd_weight = view(self._wp_pd_weight)
         self.body_contact = view(self._wp_contact)
         self.reset_mask = view(self._wp_reset_mask)
-        self.solver_reset_mask = view(self._wp_solver_reset_mask)
-        self.solver_overflow = view(self._wp_overflow)  # MuJoCo-Warp OverflowType bits OR-ed over the substeps
+        self.overflow_counts = view(self._wp_overflow_counts)  # world-steps at a solver limit, per category
+        self.foot_air_time = view(self._wp_air_time)  # [s] since the foot left the ground, (W, F)
+        self.last_foot_contact = view(self._wp_last_contact)  # 1 where the foot touched at the last step
+        self.foot_touchdown_air_time = view(self._wp_touchdown_air)  # [s] of swings ending at this step, else 0
+        # MuJoCo-Warp's acceleration warm start: per-world solver state that outlives a reset of joint_q/joint_qd
+        self.solver_warmstart = view(self.solver.mjw_data.qacc_warmstart)
         self.joint_q = view(self.state_0.joint_q).view(W, layout.coord_count)
         self.joint_qd = view(self.state_0.joint_qd).view(W, layout.dof_count)
         self.body_q = view(self.state_0.body_q).view(W, layout.body_count, 7)
@@ -322,7 +333,7 @@ class LeggedEnv:
         self.rew_buf = torch.zeros(W, device=dev)
         self.nonfinite_count = torch.zeros((), dtype=torch.long, device=dev)
         self.nonfinite_action_count = torch.zeros((), dtype=torch.long, device=dev)
-        self.overflow_counts = {name: torch.zeros((), dtype=torch.long, device=dev) for name in self._overflow_bits}
+
 
         dt = self.sim_cfg.control_dt
         task = dict(self.cfg.rewards)
@@ -337,9 +348,6 @@ class LeggedEnv:
             raise ValueError("imitation reward terms need imitation data (a reference)")
         self.episode_sums = {n: torch.zeros(W, device=dev) for n in self.reward_weights}
         self.shaping_targets = self._shaping_targets()
-        F = len(spec.feet)
-        self.foot_air_time = torch.zeros(W, F, device=dev)  # [s] since the foot left the ground
-        self.last_foot_contact = torch.ones(W, F, dtype=torch.bool, device=dev)
         # Sums of finished episodes since the last `pop_episode_stats` (one host read per PPO iteration).
         self._finished = {n: torch.zeros((), device=dev) for n in self.reward_weights}
         self._finished_count = torch.zeros((), device=dev)
@@ -405,11 +413,9 @@ class LeggedEnv:
         self.actions.copy_(torch.clamp(clean, -self.cfg.action_clip, self.cfg.action_clip))
         self._apply_action()
         self._simulate()
-        self._count_solver_overflow()
         self.global_step += 1
         self.episode_length_buf += 1
         self._update_frame()
-        self._update_air_time()
         self._check_terminations()
         self._compute_rewards()
         self._accumulate_diagnostics()
@@ -465,7 +471,13 @@ class LeggedEnv:
     def _substeps(self) -> None:
         import warp as wp
 
-        from decap_diff.sim.kernels import ground_contact_kernel, joint_torque_kernel, overflow_or_kernel
+        from decap_diff.sim.kernels import (
+            foot_air_time_kernel,
+            ground_contact_kernel,
+            joint_torque_kernel,
+            overflow_count_kernel,
+            overflow_or_kernel,
+        )
 
         W, J, layout = self.num_envs, self.num_actions, self.layout
         self._wp_overflow.zero_()
@@ -494,6 +506,12 @@ class LeggedEnv:
             outputs=[self._wp_contact],
             device=self.model.device,
         )
+        wp.launch(foot_air_time_kernel, dim=self._wp_air_time.shape,
+                  inputs=[self._wp_contact, self._wp_foot_body, self.sim_cfg.control_dt],
+                  outputs=[self._wp_air_time, self._wp_last_contact, self._wp_touchdown_air], device=self.model.device)
+        wp.launch(overflow_count_kernel, dim=(W, len(self.overflow_names)),
+                  inputs=[self._wp_overflow, self._wp_overflow_bits], outputs=[self._wp_overflow_counts],
+                  device=self.model.device)
 
     def _simulate(self) -> None:
         import warp as wp
@@ -515,7 +533,8 @@ class LeggedEnv:
 
     def _warmup_state(self) -> list:
         s = self.state_0
-        return [s.joint_q, s.joint_qd, s.body_q, s.body_qd, self.solver.mjw_data.qacc_warmstart]
+        return [s.joint_q, s.joint_qd, s.body_q, s.body_qd, self.solver.mjw_data.qacc_warmstart, self._wp_air_time,
+                self._wp_last_contact, self._wp_overflow_counts]
 
     def _reference_at(self, table: torch.Tensor, lag: int = 0) -> torch.Tensor:
         """Each world's entry of a (N, T, ...) reference table at its episode step minus ``lag`` (clamped).
@@ -584,6 +603,7 @@ class LeggedEnv:
             foot_contact=contact[:, self.foot_index],
             penalised_contact=contact[:, self.penalised_index],
             commands=self.commands,
+            foot_touchdown_air_time=self.foot_touchdown_air_time,
             shaping=self.shaping_targets,
         )
         if self.reference is not None:
@@ -591,25 +611,6 @@ class LeggedEnv:
             self.frame.ref_base_height = self._reference_at(self.ref_base_height, lag=1)
             self.frame.ref_foot_pos_b = self._reference_at(self.ref_foot_pos_b, lag=1)
             self.frame.ref_foot_height = self._reference_at(self.ref_foot_height, lag=1)
-
-    def _update_air_time(self) -> None:
-        """Advance each foot's air time and give the frame the air time of swings ending at this step.
-
-        A foot in the air for k policy steps that touches down at the next one has an air time of (k + 1) control
-        periods (the flight between its last and its first contact sample).
-        """
-        contact = self.frame.foot_contact > 0
-        air = self.foot_air_time + self.sim_cfg.control_dt
-        touchdown = contact & ~self.last_foot_contact
-        self.frame.foot_touchdown_air_time = torch.where(touchdown, air, torch.zeros_like(air))
-        self.foot_air_time.copy_(torch.where(contact, torch.zeros_like(air), air))
-        self.last_foot_contact.copy_(contact)
-
-    def _count_solver_overflow(self) -> None:
-        """Count the world-steps in which MuJoCo-Warp hit an iteration or capacity limit (its prints are off)."""
-        flags = self.solver_overflow
-        for name, bit in self._overflow_bits.items():
-            self.overflow_counts[name] += ((flags & bit) != 0).sum()
 
     def _check_terminations(self) -> None:
         f = self.frame
@@ -657,12 +658,12 @@ class LeggedEnv:
         self.joint_qd.copy_(torch.where(m, new_qd, torch.nan_to_num(self.joint_qd)))
         self.reset_mask.copy_(mask)
         self._refresh_bodies()
-        # MuJoCo-Warp keeps its own per-world state across steps (acceleration warm start, applied forces): after a
-        # blow-up they stay NaN and would poison the reset world on every later step, so clear them too.
-        self.solver_reset_mask[:W].copy_(mask)
-        self.solver.reset(self.state_0, world_mask=self._wp_solver_reset_mask, flags=0)
-        self.foot_air_time.mul_(1.0 - m.float())
-        self.last_foot_contact.logical_or_(m)
+        # MuJoCo-Warp keeps its own per-world solver state across steps (the acceleration warm start): after a blow-up
+        # it stays NaN and would poison the reset world on every later step, so it is cleared with the world. (One
+        # masked fill; Newton's SolverMuJoCo.reset clears more buffers but cost 0.3 of the env's H200 step rate.)
+        self.solver_warmstart.masked_fill_(m, 0.0)
+        self.foot_air_time.masked_fill_(m, 0.0)
+        self.last_foot_contact.masked_fill_(m, 1.0)
 
         done = mask.float()
         for name, sums in self.episode_sums.items():
@@ -735,8 +736,8 @@ class LeggedEnv:
             stats["Prior/share_of_torque"] = self._prior_abs / torch.clamp(total, min=1e-9)
         stats["Sim/nonfinite_resets"] = self.nonfinite_count.clone()
         stats["Sim/nonfinite_actions"] = self.nonfinite_action_count.clone()
-        for name, count in self.overflow_counts.items():
-            stats[f"Sim/overflow_{name}"] = count.clone()  # cumulative world-steps, like nonfinite_resets
+        for index, name in enumerate(self.overflow_names):
+            stats[f"Sim/overflow_{name}"] = self.overflow_counts[index]  # cumulative world-steps, like nonfinite_resets
         if self._tracking_steps:
             stats["Imitation/joint_rmse"] = torch.sqrt(self._tracking_sq / self._tracking_steps)
         values = torch.stack([torch.as_tensor(v, dtype=torch.float32, device=self.torch_device)
@@ -747,11 +748,11 @@ class LeggedEnv:
             v.zero_()
         self._tracking_steps = 0
         out = dict(zip(stats, values, strict=True))
-        if not self._overflow_warned and any(out[f"Sim/overflow_{n}"] > 0 for n in self.overflow_counts):
+        if not self._overflow_warned and any(out[f"Sim/overflow_{n}"] > 0 for n in self.overflow_names):
             self._overflow_warned = True
             log.warning("MuJoCo-Warp reached a solver limit (world-steps so far: %s; sim.iterations=%d, "
                         "sim.ls_iterations=%d); counted from now on as Sim/overflow_* and not printed again",
-                        {n: int(out[f"Sim/overflow_{n}"]) for n in self.overflow_counts}, self.sim_cfg.iterations,
+                        {n: int(out[f"Sim/overflow_{n}"]) for n in self.overflow_names}, self.sim_cfg.iterations,
                         self.sim_cfg.ls_iterations)
         return out
 

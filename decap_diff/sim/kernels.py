@@ -108,3 +108,52 @@ def overflow_or_kernel(overflow: wp.array[wp.int32], accumulated: wp.array[wp.in
     """OR one substep's MuJoCo-Warp overflow bits (``OverflowType``, per world) into a per-policy-step mask."""
     world = wp.tid()
     accumulated[world] = accumulated[world] | overflow[world]
+
+
+@wp.kernel
+def overflow_count_kernel(accumulated: wp.array[wp.int32], category_bits: wp.array[wp.int32],
+                          counts: wp.array[wp.int32]):
+    """Count the worlds whose policy-step overflow mask has any bit of each category (one count per category).
+
+    Launched with dim (world_count, category_count); ``counts`` accumulates over steps until it is zeroed.
+    """
+    world, category = wp.tid()
+    if accumulated[world] & category_bits[category] != 0:
+        wp.atomic_add(counts, category, 1)
+
+
+@wp.kernel
+def foot_air_time_kernel(
+    in_contact: wp.array2d[float],
+    foot_body: wp.array[wp.int32],
+    dt: float,
+    air_time: wp.array2d[float],
+    last_contact: wp.array2d[float],
+    touchdown_air_time: wp.array2d[float],
+):
+    """Advance each foot's air time by one policy period and report the air time of swings that just ended.
+
+    A foot in the air for k policy steps that touches down at the next one reports (k + 1) periods (the flight
+    between its last and its first contact sample); every other entry of ``touchdown_air_time`` is 0. Launched with
+    dim (world_count, foot_count) once per policy step, after the contact flags.
+
+    Args:
+        in_contact: Ground-contact flag per body, (world_count, body_count).
+        foot_body: Body index (within a world) of each foot, (foot_count,).
+        dt: Policy period [s].
+        air_time: Seconds since each foot left the ground, (world_count, foot_count); updated.
+        last_contact: Contact flag of the previous policy step, (world_count, foot_count); updated.
+        touchdown_air_time: Output [s], (world_count, foot_count).
+    """
+    world, foot = wp.tid()
+    contact = in_contact[world, foot_body[foot]] > 0.0
+    air = air_time[world, foot] + dt
+    touchdown_air_time[world, foot] = 0.0
+    if contact and last_contact[world, foot] == 0.0:
+        touchdown_air_time[world, foot] = air
+    if contact:
+        air_time[world, foot] = 0.0
+        last_contact[world, foot] = 1.0
+    else:
+        air_time[world, foot] = air
+        last_contact[world, foot] = 0.0
