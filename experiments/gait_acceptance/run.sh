@@ -6,7 +6,9 @@
 #
 #   bash experiments/gait_acceptance/run.sh [ROOT (default runs/go1_acceptance)] [extra overrides...]
 #
-# The three torque stages run side by side on the one GPU (each launch-bound run leaves the GPU partly idle).
+# The three torque stages run side by side on the one GPU. Measured on one H200 (2026-12-16): 140-142 k policy
+# steps/s each, 421 k together, against 401-415 k for one stage alone: no throughput gained over running them one
+# after another (the GPU time-slices the processes), but one script, one resume, one kill point.
 set -uo pipefail
 root=${1:-runs/go1_acceptance}; shift || true
 train=(python -m decap_diff.train robot=go1 "$@")
