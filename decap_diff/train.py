@@ -9,7 +9,11 @@ or from paths given by ``position_policy=`` and ``imitation=``):
    imitation-only baseline with identical rewards), then a prior-free evaluation.
 
 The run directory (``hydra.run.dir``) ends with ``policy.pt`` (+ ONNX), ``summary.json``, TensorBoard logs and
-per-stage checkpoints; ``resume=true hydra.run.dir=DIR`` continues a killed run. With CUDA the defaults are the
+per-stage checkpoints; ``resume=true hydra.run.dir=DIR`` continues a killed run (and refuses a directory that holds
+no run). A resume restores the networks, the optimizer, the learning rate, the global step (so the prior weight)
+and the schedule's state; it does not restore the worlds' states or the random generators (the worlds start from a
+reset, the generators from ``train.seed``), so a resumed run follows another sample path than an uninterrupted one
+and ends with slightly different weights. Two runs never write into one directory at once (``.lock``). With CUDA the defaults are the
 paper's scale (4096 worlds, 1000 iterations per stage); without, a CPU-sized run that finishes in minutes.
 """
 
@@ -27,14 +31,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from decap_diff.conf.schema import STAGES, Config
+from decap_diff.conf.schema import Config
 from decap_diff.distributed import SINGLE, DistInfo
 
 log = logging.getLogger("decap_diff.train")
 
 REPO = Path(__file__).resolve().parents[1]
-CPU_WORLDS, CPU_ITERATIONS, CPU_COLLECT_STEPS = 16, 50, 150
-GPU_WORLDS, GPU_ITERATIONS = 4096, 1000
+CPU_WORLDS, CPU_ITERATIONS, CPU_COLLECT_STEPS, CPU_SAVE_INTERVAL = 16, 50, 150, 10
+GPU_WORLDS, GPU_ITERATIONS, GPU_SAVE_INTERVAL = 4096, 1000, 50
 
 
 @dataclass
@@ -48,6 +52,7 @@ class Scale:
     iterations: int
     collect_steps: int
     cpu_sized: bool
+    save_interval: int
     dist: DistInfo = SINGLE
 
 
@@ -60,7 +65,8 @@ def resolve_scale(cfg: Config, dist: DistInfo = SINGLE) -> Scale:
     episode_steps = int(round(cfg.env.episode_length_s / cfg.sim.control_dt))
     steps = cfg.train.collect.steps if cfg.train.collect.steps > 0 else (episode_steps if cuda else CPU_COLLECT_STEPS)
     name = torch.cuda.get_device_name(torch.device(device)) if cuda else "cpu"
-    return Scale(device, name, worlds, iterations, min(steps, episode_steps), not cuda, dist)
+    save = cfg.train.save_interval if cfg.train.save_interval > 0 else GPU_SAVE_INTERVAL if cuda else CPU_SAVE_INTERVAL
+    return Scale(device, name, worlds, iterations, min(steps, episode_steps), not cuda, save, dist)
 
 
 def git_commit() -> str:
@@ -125,7 +131,7 @@ def _ppo_stage(cfg: Config, scale: Scale, run_dir: Path, name: str, env, writer,
     start, resumed_wall_s = 0, 0.0
     checkpoint = stage_dir / "checkpoint.pt"
     if cfg.resume and checkpoint.exists():
-        state = load_checkpoint(checkpoint)
+        state = load_checkpoint(checkpoint, env.spec)
         alg.load(state, None, strict=True)
         alg.learning_rate = state["learning_rate"]
         env.global_step = state["global_step"]
@@ -134,8 +140,10 @@ def _ppo_stage(cfg: Config, scale: Scale, run_dir: Path, name: str, env, writer,
         start = state["iteration"]
         resumed_wall_s = float(state.get("stage_wall_s", 0.0))
         print(f"[{name}] resuming from iteration {start} ({checkpoint})", flush=True)
+    elif cfg.resume:
+        print(f"[{name}] resume=true: no checkpoint at {checkpoint}; this stage starts from iteration 0", flush=True)
     result = train_stage(env, alg, name, scale.iterations, stage_dir, writer, start_iteration=start,
-                         save_interval=cfg.train.save_interval, log_interval=cfg.train.log_interval,
+                         save_interval=scale.save_interval, log_interval=cfg.train.log_interval,
                          between_iterations=hook, dist=scale.dist, resumed_wall_s=resumed_wall_s)
     record = {k: v for k, v in asdict(result).items() if k != "last_stats"}
     record["final_stats"] = result.last_stats
@@ -152,7 +160,7 @@ def _load_position_actor(cfg: Config, scale: Scale, run_dir: Path, env):
     if not path.exists():
         raise FileNotFoundError(f"no position policy at {path}: run stage=position first or pass position_policy=")
     alg = build_ppo(env, cfg.train.ppo, cfg.train.seed)
-    alg.load(load_checkpoint(path), {"actor": True, "critic": False, "optimizer": False, "iteration": False,
+    alg.load(load_checkpoint(path, env.spec), {"actor": True, "critic": False, "optimizer": False, "iteration": False,
                                      "rnd": False}, strict=True)
     alg.eval_mode()
     return alg.actor
@@ -327,19 +335,33 @@ def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
 def run(cfg: Config, run_dir: Path) -> dict:
     """Run the configured stages in ``run_dir``; returns the summary (also written to ``summary.json``)."""
     from decap_diff import distributed
-    from decap_diff.imitation import load_reference
-    from decap_diff.priors import make_schedule
+    from decap_diff.conf.schema import validate
     from decap_diff.robots import get_spec
-    from decap_diff.sim.env import LeggedEnv
 
-    if cfg.stage not in STAGES:
-        raise ValueError(f"stage '{cfg.stage}' unknown; valid: {', '.join(STAGES)}")
+    validate(cfg)  # every range check before anything is built
     spec = get_spec(cfg.env.robot)
     dist = distributed.init()  # one process unless started by torchrun; then only rank 0 writes
     scale = resolve_scale(cfg, dist)
     run_dir = dist.broadcast_object(run_dir)
     if dist.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
+        if cfg.resume and not (run_dir / "config.yaml").exists():
+            raise FileNotFoundError(f"resume=true, but {run_dir} holds no run (no config.yaml): check hydra.run.dir, "
+                                    "or leave resume out to start a new run there")
+        lock = _lock_run_dir(run_dir)
+    try:
+        return _run_stages(cfg, run_dir, spec, dist, scale)
+    finally:
+        if dist.is_main:
+            lock.close()  # releases the flock
+
+
+def _run_stages(cfg: Config, run_dir: Path, spec, dist, scale: Scale) -> dict:
+    """The body of :func:`run`, with the run directory locked."""
+    from decap_diff.imitation import load_reference
+    from decap_diff.priors import make_schedule
+    from decap_diff.sim.env import LeggedEnv
+
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if (cfg.resume and summary_path.exists()) else {}
     summary = dist.broadcast_object(summary)  # every rank skips what rank 0 sees as done
@@ -409,6 +431,12 @@ def run(cfg: Config, run_dir: Path) -> dict:
             if dist.is_main and position_alg is None:
                 position_alg = _position_alg_for_export(cfg, scale, run_dir, env)
             record["policy"] = str(export(cfg, run_dir, position_alg, torque_alg, env)) if dist.is_main else ""
+            if scale.iterations == 0 and dist.is_main:
+                summary["untrained"] = True
+                log.warning("train.iterations=0: %s holds UNTRAINED networks (random initial weights)",
+                            record["policy"])
+                print(f"WARNING: train.iterations=0: {record['policy']} holds UNTRAINED networks (random initial "
+                      "weights); do not deploy it", flush=True)
             summary["stages"]["torque"] = record
             summary["policy"] = record["policy"]
             summary["imitation"] = str(imitation_path)
@@ -450,6 +478,30 @@ def quality_cards(policy: Path, device: str, seed: int = 0) -> dict:
         return {"error": f"{type(exc).__name__}: {exc}"}
 
 
+def _lock_run_dir(run_dir: Path):
+    """Take an exclusive lock on ``run_dir/.lock`` so that two runs never write into one directory at once.
+
+    The lock is an ``flock`` on an open file: it goes with the file's closing or the process's end, so a killed run
+    leaves no stale lock behind. Returns the open file; close it to release the lock.
+    """
+    import fcntl
+
+    handle = open(run_dir / ".lock", "a+")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.seek(0)
+        owner = handle.read().strip() or "another process"
+        handle.close()
+        raise RuntimeError(f"{run_dir} is in use by another run ({owner}); wait for it or choose another "
+                           "hydra.run.dir") from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"pid {os.getpid()}\n")
+    handle.flush()
+    return handle
+
+
 def _position_alg_for_export(cfg: Config, scale: Scale, run_dir: Path, env):
     """Rebuild the position stage's PPO from its checkpoint (for a torque-only run), or None if there is none."""
     from dataclasses import replace
@@ -462,7 +514,7 @@ def _position_alg_for_export(cfg: Config, scale: Scale, run_dir: Path, env):
         return None
     pos_env = LeggedEnv(_env_cfg(cfg, "position"), replace(env.sim_cfg, world_count=2), seed=cfg.train.seed)
     alg = build_ppo(pos_env, cfg.train.ppo, cfg.train.seed)
-    alg.load(load_checkpoint(path), {"actor": True, "critic": False, "optimizer": False, "iteration": False,
+    alg.load(load_checkpoint(path, env.spec), {"actor": True, "critic": False, "optimizer": False, "iteration": False,
                                      "rnd": False}, strict=True)
     return alg
 

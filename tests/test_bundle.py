@@ -298,3 +298,13 @@ def test_bundle_observation_uses_go1_layout() -> None:
     assert obs.shape == (OBS_DIM,)
     np.testing.assert_allclose(obs[3:6], [2.0, 2.0, 0.25])
     np.testing.assert_allclose(obs[18:30], 0.05)
+
+
+def test_bundle_whose_label_contradicts_its_training_config_is_refused(saved, tmp_path):
+    # The label says go1_decap while the resolved training config says env.robot=go1: which robot is it for?
+    def edit(raw):
+        raw["robot"] = "go1_decap"
+        raw["config"] = {**raw["config"], "env": {"robot": "go1"}}
+
+    with pytest.raises(BundleError, match="robot is 'go1_decap' but its training config says env.robot='go1'"):
+        load_bundle(_tampered(saved[0], tmp_path, edit))

@@ -207,7 +207,11 @@ def test_resume_after_a_kill(tmp_path):
     [
         ("robot=go7", ["Could not find 'robot/go7'", "Available options in 'robot'", "go1_decap"]),
         ("train.iteratons=2", ["Could not override 'train.iteratons'", "Key 'iteratons' not in 'TrainCfg'"]),
-        ("stage=bogus", ["stage 'bogus' unknown; valid: position, collect, torque, all"]),
+        ("stage=bogus", ["stage='bogus': valid: position, collect, torque, all"]),
+        # checked before any env is built: today's -0.005 trained 1-step episodes and exited 0
+        ("sim.dt=-0.005", ["invalid configuration", "sim.dt=-0.005: must be > 0"]),
+        # a mistyped run dir or a run that never started: stop, do not start from iteration 1
+        ("resume=true", ["resume=true, but", "holds no run (no config.yaml)"]),
     ],
 )
 def test_config_errors_name_the_bad_option(tmp_path, override, messages):
@@ -217,3 +221,13 @@ def test_config_errors_name_the_bad_option(tmp_path, override, messages):
     for message in messages:
         assert message in output, _log(result)
     assert not (tmp_path / "run" / "summary.json").exists()
+    assert not list((tmp_path / "run").glob("*/checkpoint.pt"))
+
+
+def test_an_untrained_export_says_so_loudly(tmp_path):
+    folder = tmp_path / "run"
+    result = _train(folder, "stage=all", "train.iterations=0", "train.collect.steps=5", "train.eval_steps=0",
+                    "train.quality=false")
+    assert result.returncode == 0, _log(result)
+    assert "WARNING: train.iterations=0" in result.stdout and "UNTRAINED" in result.stdout, _log(result)
+    assert json.loads((folder / "summary.json").read_text())["untrained"] is True

@@ -78,7 +78,8 @@ class TrainCfg:
     Attributes:
         iterations: PPO iterations per stage; -1 picks the machine's default (1000 on CUDA, 50 on a CPU).
         seed: Seed of networks, sampling and the environment.
-        save_interval: Iterations between checkpoints.
+        save_interval: Iterations between checkpoints; -1 picks the machine's default (50 on CUDA, 10 on a CPU,
+            so that a CPU-sized run has checkpoints to resume from before its end).
         log_interval: Iterations between progress lines.
         eval_steps: Steps of the prior-free evaluation rollout after the torque stage (0 skips it).
         quality: After the torque stage, the gait quality cards of the exported bundle's position and torque
@@ -89,7 +90,7 @@ class TrainCfg:
 
     iterations: int = -1
     seed: int = 0
-    save_interval: int = 50
+    save_interval: int = -1
     log_interval: int = 10
     eval_steps: int = 500
     quality: bool = True
@@ -118,6 +119,66 @@ class Config:
     env: EnvCfg = field(default_factory=EnvCfg)
     prior: ScheduleCfg = field(default_factory=ScheduleCfg)
     train: TrainCfg = field(default_factory=TrainCfg)
+
+
+class ConfigError(ValueError):
+    """A configuration value out of its valid range (raised before any environment is built)."""
+
+
+def validate(cfg: Config) -> None:
+    """Check every numeric setting against its valid range; raise :class:`ConfigError` listing each bad key.
+
+    Runs before anything is built or trained, so that a bad value costs no compute (Hydra already refuses unknown
+    keys and wrong types).
+    """
+    import math
+
+    problems: list[str] = []
+
+    def need(ok: bool, key: str, value, rule: str) -> None:
+        if not ok:
+            problems.append(f"{key}={value!r}: {rule}")
+
+    def positive(key: str, value) -> None:
+        need(isinstance(value, int | float) and math.isfinite(value) and value > 0, key, value, "must be > 0")
+
+    def at_least(key: str, value, low: int, auto: bool = False) -> None:
+        rule = f"must be >= {low}" + (" or -1 (the machine's default)" if auto else "")
+        need(value >= low or (auto and value == -1), key, value, rule)
+
+    need(cfg.stage in STAGES, "stage", cfg.stage, f"valid: {', '.join(STAGES)}")
+    sim, env, train, ppo = cfg.sim, cfg.env, cfg.train, cfg.train.ppo
+    positive("sim.dt", sim.dt)
+    need(sim.decimation >= 2 and sim.decimation % 2 == 0, "sim.decimation", sim.decimation,
+         "must be an even integer >= 2 (the state buffers ping-pong once per substep)")
+    at_least("sim.world_count", sim.world_count, 1, auto=True)
+    for key in ("contacts_per_world", "constraints_per_world", "iterations", "ls_iterations"):
+        at_least(f"sim.{key}", getattr(sim, key), 1)
+    need(sim.min_armature >= 0, "sim.min_armature", sim.min_armature, "must be >= 0")
+    positive("env.episode_length_s", env.episode_length_s)
+    positive("env.position_action_scale", env.position_action_scale)
+    positive("env.torque_action_scale", env.torque_action_scale)
+    need(env.imitation_scale >= 0, "env.imitation_scale", env.imitation_scale, "must be >= 0")
+    at_least("train.iterations", train.iterations, 0, auto=True)
+    at_least("train.save_interval", train.save_interval, 1, auto=True)
+    at_least("train.log_interval", train.log_interval, 1)
+    at_least("train.eval_steps", train.eval_steps, 0)
+    at_least("train.collect.steps", train.collect.steps, 0)
+    for key in ("lin_vel_x", "lin_vel_y", "ang_vel_z"):
+        need(len(getattr(train.collect, key)) > 0, f"train.collect.{key}", getattr(train.collect, key),
+             "must list at least one command")
+    for key in ("num_steps_per_env", "num_learning_epochs", "num_mini_batches"):
+        at_least(f"train.ppo.{key}", getattr(ppo, key), 1)
+    positive("train.ppo.learning_rate", ppo.learning_rate)
+    at_least("train.learnable.interval", train.learnable.interval, 1)
+    at_least("train.learnable.worlds", train.learnable.worlds, 1)
+    positive("train.learnable.horizon_s", train.learnable.horizon_s)
+    positive("train.learnable.dt", train.learnable.dt)
+    if not problems and env.episode_length_s < sim.dt * sim.decimation:
+        problems.append(f"env.episode_length_s={env.episode_length_s!r}: shorter than one control step "
+                        f"(sim.dt x sim.decimation = {sim.dt * sim.decimation} s)")
+    if problems:
+        raise ConfigError("invalid configuration:\n  " + "\n  ".join(problems))
 
 
 def register() -> None:

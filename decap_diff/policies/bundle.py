@@ -658,6 +658,10 @@ class _Parser:
         if not isinstance(config, Mapping):
             self.fail(f"config is {type(config).__name__}, expected a dict (the resolved training config)")
         self.finite_tensors(config, "config")
+        trained_on = (config.get("env") or {}).get("robot") if isinstance(config.get("env"), Mapping) else None
+        if trained_on is not None and trained_on != robot_name:
+            self.fail(f"robot is {robot_name!r} but its training config says env.robot={trained_on!r}: the bundle "
+                      "contradicts itself (edited or mixed up); refusing to guess which robot it is for")
         git_commit = raw["git_commit"]
         if git_commit is not None:
             git_commit = self.string(git_commit, "git_commit")

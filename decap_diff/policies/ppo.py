@@ -87,8 +87,12 @@ def build_ppo(env, cfg: PPOCfg, seed: int, dist: DistInfo = SINGLE):
 
 def save_checkpoint(path: Path, alg, iteration: int, env, extra: dict | None = None) -> None:
     """Atomically write a resumable checkpoint (temp file + rename)."""
+    from decap_diff.robots.spec import spec_digest
+
     state = {
         "format": CHECKPOINT_FORMAT,
+        "robot": env.spec.name,
+        "spec_digest": spec_digest(env.spec),
         "iteration": iteration,
         "global_step": env.global_step,
         "learning_rate": float(alg.learning_rate),
@@ -101,14 +105,30 @@ def save_checkpoint(path: Path, alg, iteration: int, env, extra: dict | None = N
     os.replace(tmp, path)
 
 
-def load_checkpoint(path: Path) -> dict:
-    """Read a checkpoint written by :func:`save_checkpoint`, with a clear error for anything else."""
+def load_checkpoint(path: Path, spec=None) -> dict:
+    """Read a checkpoint written by :func:`save_checkpoint`, with a clear error for anything else.
+
+    Args:
+        path: The checkpoint.
+        spec: If given, the robot (``RobotSpec``) the checkpoint must belong to: its name and figures (digest) must
+            match; checkpoints written before they carried the robot are accepted with a warning.
+    """
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several unrelated types for corrupt files
         raise ValueError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from exc
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not a decap_diff PPO checkpoint")
+    if spec is not None:
+        from decap_diff.robots.spec import spec_digest
+
+        if "robot" not in state:
+            log.warning("%s: written before checkpoints named their robot; assuming %s", path, spec.name)
+        elif state["robot"] != spec.name:
+            raise ValueError(f"{path}: a checkpoint of robot {state['robot']!r}, but this run is for {spec.name!r}")
+        elif state.get("spec_digest") != spec_digest(spec):
+            raise ValueError(f"{path}: robot {spec.name!r} of the checkpoint had other figures (spec digest "
+                             f"{state.get('spec_digest')}, now {spec_digest(spec)}): the robot model changed since")
     return state
 
 

@@ -385,6 +385,13 @@ def whole_body_com(spec: RobotSpec, q: dict[str, float] | None = None) -> np.nda
     return total / spec.total_mass
 
 
+def spec_digest(spec: RobotSpec) -> str:
+    """A short digest of every figure of ``spec`` (16 hex characters): two specs with equal digests are equal."""
+    import hashlib
+
+    return hashlib.sha256(repr(spec).encode()).hexdigest()[:16]
+
+
 def nominal_base_height(spec: RobotSpec) -> float:
     """The base height the robot should walk at [m]: the spec's figure, else :func:`standing_height`."""
     return float(spec.nominal_base_height) if spec.nominal_base_height is not None else standing_height(spec)

@@ -15,15 +15,18 @@ train=(python -m decap_diff.train robot=go1 "$@")
 main=$root/main
 csv=assets/reference/decap_go1/imitation_data_go1_and_go2.csv
 mkdir -p "$root"
-# resume=true throughout: a stage with no checkpoint yet starts from its first iteration, a finished one is skipped
-# (position, collect) or only re-evaluated and re-exported (torque), and summary.json keeps the earlier stages.
-"${train[@]}" stage=position resume=true hydra.run.dir="$main" || exit 1
+# resume=true once a run directory exists (train refuses it for a directory without a run): a stage with no
+# checkpoint yet starts from its first iteration, a finished one is skipped (position, collect) or only re-evaluated
+# and re-exported (torque), and summary.json keeps the earlier stages.
+resume() { [ -f "$1/config.yaml" ] && echo resume=true || echo resume=false; }
+"${train[@]}" stage=position "$(resume "$main")" hydra.run.dir="$main" || exit 1
 "${train[@]}" stage=collect resume=true hydra.run.dir="$main" || exit 1
-from_main=(resume=true position_policy="$main/position/checkpoint.pt")
+from_main=(position_policy="$main/position/checkpoint.pt")
 "${train[@]}" stage=torque resume=true hydra.run.dir="$main" > "$root/torque_decap.log" 2>&1 &
-"${train[@]}" stage=torque prior=none imitation="$main/imitation.npz" "${from_main[@]}" hydra.run.dir="$root/none" \
-  > "$root/torque_none.log" 2>&1 &
-"${train[@]}" stage=torque imitation="$csv" "${from_main[@]}" hydra.run.dir="$root/csv" > "$root/torque_csv.log" 2>&1 &
+"${train[@]}" stage=torque prior=none imitation="$main/imitation.npz" "${from_main[@]}" "$(resume "$root/none")" \
+  hydra.run.dir="$root/none" > "$root/torque_none.log" 2>&1 &
+"${train[@]}" stage=torque imitation="$csv" "${from_main[@]}" "$(resume "$root/csv")" hydra.run.dir="$root/csv" \
+  > "$root/torque_csv.log" 2>&1 &
 wait
 tail -n 12 "$root"/torque_*.log
 for run in main none csv; do
