@@ -13,8 +13,10 @@ per-stage checkpoints; ``resume=true hydra.run.dir=DIR`` continues a killed run 
 no run). A resume restores the networks, the optimizer, the learning rate, the global step (so the prior weight)
 and the schedule's state; it does not restore the worlds' states or the random generators (the worlds start from a
 reset, the generators from ``train.seed``), so a resumed run follows another sample path than an uninterrupted one
-and ends with slightly different weights. Two runs never write into one directory at once (``.lock``). With CUDA the defaults are the
-paper's scale (4096 worlds, 1000 iterations per stage); without, a CPU-sized run that finishes in minutes.
+and ends with slightly different weights. Two runs never write into one directory at once (``.lock``).
+
+With CUDA the defaults are the paper's scale (4096 worlds, 1000 iterations per stage); without, a CPU-sized run
+that finishes in minutes.
 """
 
 from __future__ import annotations
