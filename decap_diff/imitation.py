@@ -13,6 +13,7 @@ import json
 import os
 import tempfile
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -130,7 +131,7 @@ def load_imitation(path: str | Path, robot: str | None = None, joint_names: list
             meta = json.loads(str(npz["meta"]))
     except ImitationDataError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, json.JSONDecodeError) as exc:
         raise ImitationDataError(f"{path}: not a readable imitation .npz ({exc})") from exc
     return ImitationData(**arrays, meta=meta).validate(str(path), robot, joint_names, foot_names)
 

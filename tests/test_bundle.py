@@ -308,3 +308,43 @@ def test_bundle_whose_label_contradicts_its_training_config_is_refused(saved, tm
 
     with pytest.raises(BundleError, match="robot is 'go1_decap' but its training config says env.robot='go1'"):
         load_bundle(_tampered(saved[0], tmp_path, edit))
+
+
+def _flip_inside_member(path: Path, out: Path, prefix: str) -> str:
+    """Copy ``path`` to ``out`` with 16 bytes flipped in the middle of the largest member under ``prefix``."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as archive:
+        member = max((i for i in archive.infolist() if prefix in i.filename), key=lambda i: i.compress_size)
+    data = bytearray(path.read_bytes())
+    local_header = 30 + len(member.filename.encode()) + int.from_bytes(data[member.header_offset + 28:
+                                                                            member.header_offset + 30], "little")
+    start = member.header_offset + local_header + member.compress_size // 2
+    data[start:start + 16] = bytes(b ^ 0xFF for b in data[start:start + 16])
+    out.write_bytes(bytes(data))
+    return member.filename
+
+
+def test_flipped_bytes_inside_a_tensor_are_refused(saved, tmp_path):
+    # torch.load itself does not check CRCs: these 16 bytes loaded as weights of 2e25 and a normal-looking report.
+    member = _flip_inside_member(saved[0], tmp_path / "policy.pt", "/data/")
+    with pytest.raises(BundleError, match="fails its CRC-32 check") as info:
+        load_bundle(tmp_path / "policy.pt")
+    assert member in str(info.value)
+
+
+def test_a_code_running_pickle_is_refused_with_its_whole_reason(tmp_path):
+    import os
+
+    class Payload:
+        def __reduce__(self):
+            return (os.system, ("echo pwned",))
+
+    path = tmp_path / "policy.pt"
+    torch.save({"format": "decap_diff.policy_bundle", "payload": Payload()}, path)
+    with pytest.raises(BundleError) as info:
+        load_bundle(path)
+    message = str(info.value)
+    assert "unsupported GLOBAL" in message and "system" in message  # what was refused
+    assert "weights_only` set to `False`" not in message  # not torch's advice to run the code
+    assert "would run code" in message

@@ -21,7 +21,7 @@ from decap_diff.robots import get_spec
 from decap_diff.robots.spec import link_poses, whole_body_com
 from verify.controllers import Controller
 from verify.drake_rollout import main
-from verify.policy import load_policy, training_command_range
+from verify.policy import BundleError, load_policy, training_command_range
 from verify.rollout import (
     RolloutCfg,
     build_rollout_plant,
@@ -565,3 +565,29 @@ def test_bad_joint_names_exit_2_from_the_command_line(tmp_path):
     assert run.returncode == 2
     assert run.stderr.startswith("error: ") and "RR_abduct_joint" in run.stderr and "Traceback" not in run.stderr
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(("name", "text", "message"), [
+    # JSON's Infinity used to end in an OverflowError deep inside the parser
+    ("policy.json", '{"control_dt": Infinity}', "non-finite number Infinity"),
+    # a kilobyte of nested aliases ('billion laughs') expanded into a 94.5 MB report.json
+    ("policy.yaml", "a: &a [x, x, x, x, x, x, x, x, x]\nb: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a]\n"
+                    "notes: [*b, *b, *b, *b, *b, *b, *b, *b, *b]\n", "aliases"),
+])
+def test_hostile_sidecars_are_one_line_errors(tmp_path, name, text, message):
+    from verify.policy import _read_sidecar
+
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(BundleError, match=message) as info:
+        _read_sidecar(path)
+    assert str(path) in str(info.value)
+
+
+def test_an_oversized_sidecar_is_refused(tmp_path):
+    from verify.policy import SIDECAR_MAX_BYTES, _read_sidecar
+
+    path = tmp_path / "policy.yaml"
+    path.write_text("notes: " + "x" * SIDECAR_MAX_BYTES)
+    with pytest.raises(BundleError, match="a sidecar is at most"):
+        _read_sidecar(path)

@@ -152,3 +152,24 @@ def test_npy_instead_of_npz(tmp_path):
     with pytest.raises(ImitationDataError, match="not a readable imitation .npz") as err:
         load_imitation(path)
     assert str(path) in str(err.value)
+
+
+def test_a_corrupted_npz_is_one_clear_error(tmp_path):
+    # Flipped bytes inside a compressed array used to surface as a raw zlib.error (or a BadZipFile CRC error).
+    import zipfile
+
+    from decap_diff.imitation import ImitationDataError, load_imitation, save_imitation, standing_reference
+    from decap_diff.robots import get_spec
+
+    path = save_imitation(standing_reference(get_spec("go1"), steps=200, dt=0.02), tmp_path / "imitation.npz")
+    with zipfile.ZipFile(path) as archive:
+        member = max(archive.infolist(), key=lambda i: i.compress_size)
+    data = bytearray(path.read_bytes())
+    name_len = int.from_bytes(data[member.header_offset + 26:member.header_offset + 28], "little")
+    extra_len = int.from_bytes(data[member.header_offset + 28:member.header_offset + 30], "little")
+    start = member.header_offset + 30 + name_len + extra_len + member.compress_size // 2
+    data[start:start + 16] = bytes(b ^ 0xFF for b in data[start:start + 16])
+    broken = tmp_path / "broken.npz"
+    broken.write_bytes(bytes(data))
+    with pytest.raises(ImitationDataError, match="not a readable imitation .npz"):
+        load_imitation(broken)

@@ -474,15 +474,35 @@ def _foreign_network(name: str, file: Path, scale: list[float], gains: Gains | N
                          pd_gains=gains, forward=forward, runtime=runtime)
 
 
+SIDECAR_MAX_BYTES = 1 << 20
+"""Largest sidecar file read [bytes]: a description of a network is a few hundred bytes."""
+
+
 def _read_sidecar(sidecar: Path) -> dict[str, Any]:
     import yaml
 
+    class NoAliasLoader(yaml.SafeLoader):
+        """YAML without anchors and aliases: a kilobyte of nested aliases expands to gigabytes (a 'billion laughs')."""
+
+        def compose_node(self, parent, index):
+            if self.check_event(yaml.AliasEvent):
+                event = self.peek_event()
+                raise yaml.composer.ComposerError(None, None, "aliases (*name) are not accepted in a sidecar",
+                                                  event.start_mark)
+            return super().compose_node(parent, index)
+
+    def no_constant(name: str):
+        raise ValueError(f"non-finite number {name} is not a valid sidecar value")
+
     if not sidecar.is_file():
         raise BundleError(f"{sidecar}: no such file (sidecar)")
+    if sidecar.stat().st_size > SIDECAR_MAX_BYTES:
+        raise BundleError(f"{sidecar}: {sidecar.stat().st_size} bytes; a sidecar is at most {SIDECAR_MAX_BYTES}")
     text = sidecar.read_text()
     try:
-        raw = json.loads(text) if sidecar.suffix.lower() == ".json" else yaml.safe_load(text)
-    except (json.JSONDecodeError, yaml.YAMLError) as err:
+        raw = (json.loads(text, parse_constant=no_constant) if sidecar.suffix.lower() == ".json"
+               else yaml.load(text, Loader=NoAliasLoader))  # noqa: S506 (a SafeLoader subclass)
+    except (json.JSONDecodeError, yaml.YAMLError, ValueError) as err:
         raise BundleError(f"{sidecar}: not valid {'JSON' if sidecar.suffix.lower() == '.json' else 'YAML'} "
                           f"({str(err)[:200]})") from None
     if not isinstance(raw, dict):

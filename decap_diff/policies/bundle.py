@@ -362,13 +362,26 @@ def load_bundle(path: str | os.PathLike[str], robot: str | None = None) -> Polic
             f"{source}: not a torch.save archive (truncated, corrupt, or not written by torch.save); "
             "expected a policy bundle written by save_bundle"
         )
+    # torch.load does not check the members' CRC-32: flipped bytes inside a tensor would load as weights.
+    try:
+        with zipfile.ZipFile(path) as archive:
+            damaged = archive.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError) as err:
+        raise BundleError(f"{source}: unreadable torch archive ({type(err).__name__}: {err})") from err
+    if damaged is not None:
+        raise BundleError(f"{source}: member {damaged!r} fails its CRC-32 check: the file was changed or damaged "
+                          "after it was written; refusing to load its weights")
     try:
         raw = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as err:
-        detail = next((line.strip() for line in str(err).splitlines() if "Unsupported" in line), str(err)[:200])
+        lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+        # torch's message leads with advice to retry with weights_only=False, i.e. to run the file's code: keep the
+        # reason (which global it refused), drop the advice
+        reason = [line for line in lines if "unsupported" in line.lower() or "blocked" in line.lower()]
+        detail = " ".join(reason or [line for line in lines if "weights_only" not in line])
         raise BundleError(
-            f"{source}: holds objects weights_only loading refuses ({detail}); expected a policy bundle of plain "
-            "dicts, lists, numbers, strings and tensors"
+            f"{source}: holds objects that weights_only loading refuses ({detail}); a bundle is plain dicts, lists, "
+            "numbers, strings and tensors, and a file that needs more would run code when loaded: it is not loaded"
         ) from err
     except (RuntimeError, EOFError, KeyError, ValueError, zipfile.BadZipFile, OSError) as err:
         raise BundleError(f"{source}: unreadable torch archive ({type(err).__name__}: {str(err)[:200]})") from err
