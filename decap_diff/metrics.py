@@ -153,7 +153,8 @@ def rollout_metrics(samples: RolloutSamples, torque_limits: np.ndarray, feet: Se
         duration: Planned rollout length [s].
 
     Returns:
-        ``fell``, ``fall_reason`` (``contact:<link>``, ``attitude``, ``height``, ``diverged`` or None),
+        ``fell``, ``fall_reason`` (``contact:<link>``, ``attitude``, ``height``, ``diverged``, ``policy_nonfinite``
+        (the network's output was NaN or inf) or None),
         ``fall_time`` [s] or None, ``survival_time`` [s], ``roll_rms``/``roll_max``/``pitch_rms``/``pitch_max``
         [rad] (max of |angle|), ``lin_vel_error_rms`` [m/s] (base-frame (v_x, v_y) against the command),
         ``yaw_rate_error_rms`` [rad/s], ``torque_abs_mean``/``torque_rms``/``torque_max`` [N·m] over joints and

@@ -350,6 +350,7 @@ def run(cfg: Config, run_dir: Path) -> dict:
         if cfg.resume and not (run_dir / "config.yaml").exists():
             raise FileNotFoundError(f"resume=true, but {run_dir} holds no run (no config.yaml): check hydra.run.dir, "
                                     "or leave resume out to start a new run there")
+        check_writable(run_dir, *(run_dir / name for name in ("position", "torque") if (run_dir / name).is_dir()))
         lock = _lock_run_dir(run_dir)
     try:
         return _run_stages(cfg, run_dir, spec, dist, scale)
@@ -478,6 +479,23 @@ def quality_cards(policy: Path, device: str, seed: int = 0) -> dict:
     except Exception as exc:  # any failure of the diagnostic must leave the trained policy and its summary intact
         log.warning("quality card of %s failed: %s: %s", policy, type(exc).__name__, exc, exc_info=True)
         return {"error": f"{type(exc).__name__}: {exc}"}
+
+
+def check_writable(*folders: Path) -> None:
+    """Write and remove a probe file in each folder; raise ``PermissionError`` naming the first that refuses.
+
+    Called before training, so that a read-only run or stage directory fails at once instead of at the first
+    checkpoint, after the compute is spent.
+    """
+    import tempfile
+
+    for folder in folders:
+        try:
+            with tempfile.NamedTemporaryFile(dir=folder, prefix=".write_probe"):
+                pass
+        except OSError as err:
+            raise PermissionError(f"{folder}: cannot write there ({err.strerror or err}); the run needs its run "
+                                  "directory and stage directories writable (hydra.run.dir=...)") from None
 
 
 def _lock_run_dir(run_dir: Path):

@@ -85,3 +85,15 @@ def test_a_checkpoint_names_its_robot_and_refuses_another(position_env, tmp_path
         load_checkpoint(path, get_spec("cassie_decap"))
     with pytest.raises(ValueError, match="had other figures"):
         load_checkpoint(path, dataclasses.replace(go1, friction=0.8))
+
+
+def test_a_read_only_run_directory_fails_before_training(tmp_path):
+    # Root writes through permission bits, so the refusing folder is /proc, which refuses new files even to root.
+    from pathlib import Path
+
+    from decap_diff.train import check_writable
+
+    with pytest.raises(PermissionError, match="/proc: cannot write there"):
+        check_writable(tmp_path, Path("/proc"))
+    check_writable(tmp_path)  # a writable folder passes and keeps no probe file
+    assert not list(tmp_path.glob(".write_probe*"))

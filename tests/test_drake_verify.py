@@ -469,8 +469,11 @@ def test_foreign_onnx_and_torchscript_run_like_the_bundle(bundle_dir, small, tmp
     (tmp_path / "policy.json").write_text(json.dumps(_sidecar("position")))
     cfg = RolloutCfg(duration=1.0)
     reference = run_rollout(small, "position", 1, 0, cfg).metrics
+    # TorchScript is code: refused unless trusted (its __setstate__ runs on load), named with the safe way out
+    with pytest.raises(BundleError, match="TorchScript network is code.*--trust-torchscript.*ONNX"):
+        load_policy(tmp_path / "policy.ts", tmp_path / "policy.json")
     for network, sidecar in (("policy.onnx", "policy.yaml"), ("policy.ts", "policy.json")):
-        foreign = load_policy(tmp_path / network, tmp_path / sidecar)
+        foreign = load_policy(tmp_path / network, tmp_path / sidecar, trust_torchscript=True)
         assert sorted(foreign.networks) == ["position"]
         metrics = run_rollout(foreign, "position", 1, 0, cfg).metrics
         assert metrics["fell"] == reference["fell"]
@@ -591,3 +594,39 @@ def test_an_oversized_sidecar_is_refused(tmp_path):
     path.write_text("notes: " + "x" * SIDECAR_MAX_BYTES)
     with pytest.raises(BundleError, match="a sidecar is at most"):
         _read_sidecar(path)
+
+
+def test_a_network_that_outputs_nan_ends_its_rollout_not_the_sweep(small):
+    # After 10 good steps the torque network returns NaN: the rollout ends there with reason policy_nonfinite.
+    import dataclasses
+
+    network = small.networks["torque"]
+    calls = {"n": 0}
+
+    def forward(obs):
+        calls["n"] += 1
+        out = network.forward(obs)
+        return out * np.nan if calls["n"] > 10 else out
+
+    broken = dataclasses.replace(small, networks={**small.networks,
+                                                  "torque": dataclasses.replace(network, forward=forward)})
+    metrics = run_rollout(broken, "torque", 0, 0, RolloutCfg(duration=1.0)).metrics
+    assert metrics["fell"] and metrics["fall_reason"] == "policy_nonfinite"
+    assert metrics["fall_time"] == pytest.approx(10 * small.control_dt)
+
+
+def test_a_network_that_never_returns_is_refused_at_load(small, monkeypatch):
+    import dataclasses
+    import threading
+
+    import verify.policy as vp
+
+    release = threading.Event()
+    network = small.networks["torque"]
+    stuck = dataclasses.replace(network, forward=lambda obs: (release.wait(5.0), network.forward(obs))[1])
+    monkeypatch.setattr(vp, "PROBE_TIMEOUT_S", 0.2)
+    try:
+        with pytest.raises(vp.PolicyError, match="did not return within 0.2 s"):
+            vp.check_policy(dataclasses.replace(small, networks={**small.networks, "torque": stuck}))
+    finally:
+        release.set()

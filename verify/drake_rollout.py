@@ -68,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
                                      description="Drake sim-to-sim report of a policy (see the module docstring).")
     parser.add_argument("policy", help="policy bundle (policy.pt), or a TorchScript/ONNX network with --sidecar")
     parser.add_argument("--sidecar", help="YAML/JSON description of a foreign network (see verify/policy.py)")
+    parser.add_argument("--trust-torchscript", action="store_true",
+                        help="allow a TorchScript network: it is code (loading runs its __setstate__, each step its "
+                             "forward); ONNX loads no code and needs no such trust"),
     parser.add_argument("--out", help="report folder (default: drake_report next to the policy)")
     parser.add_argument("--duration", type=_positive(float), default=10.0, help="rollout length [s] (10)")
     parser.add_argument("--seeds", type=_positive(int), default=10, help="seeds per controller and level (10)")
@@ -117,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.terrain not in KINDS or args.terrain == "flat":
             raise PolicyError(f"unknown rough terrain kind {args.terrain!r}; valid: "
                               f"{', '.join(k for k in KINDS if k != 'flat')}")
-        source = PolicySource(str(args.policy), None if args.sidecar is None else str(args.sidecar))
+        source = PolicySource(str(args.policy), None if args.sidecar is None else str(args.sidecar),
+                              args.trust_torchscript)
         policy = load_policy(source)
         available = available_controllers(policy)
         if args.controllers is None:

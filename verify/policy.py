@@ -178,19 +178,24 @@ class PolicySource:
     Attributes:
         path: Bundle, TorchScript or ONNX file.
         sidecar: YAML/JSON description of a foreign network; ``None`` for a bundle.
+        trust_torchscript: Allow a TorchScript network. TorchScript is code: ``torch.jit.load`` runs the module's
+            ``__setstate__`` and every call runs its ``forward``, so only a file from a trusted source may be loaded.
+            ONNX is the safe way to bring a foreign network (a graph of operators, no code).
     """
 
     path: str
     sidecar: str | None = None
+    trust_torchscript: bool = False
 
 
 def load_policy(source: PolicySource | str | os.PathLike[str], sidecar: str | os.PathLike[str] | None = None,
-                ) -> DeployPolicy:
+                trust_torchscript: bool = False) -> DeployPolicy:
     """Load and check a policy for Drake: a bundle, or a foreign network with its sidecar.
 
     Args:
         source: A :class:`PolicySource` or the policy file.
         sidecar: The sidecar of a foreign network (ignored when ``source`` is a :class:`PolicySource`).
+        trust_torchscript: Allow a TorchScript network (see :class:`PolicySource`; ignored likewise).
 
     Returns:
         The checked policy; its networks have been run once on a zero observation.
@@ -200,14 +205,14 @@ def load_policy(source: PolicySource | str | os.PathLike[str], sidecar: str | os
         PolicyError: The policy does not fit its robot (unknown robot, joint names, observation terms or sizes).
     """
     if not isinstance(source, PolicySource):
-        source = PolicySource(str(source), None if sidecar is None else str(sidecar))
+        source = PolicySource(str(source), None if sidecar is None else str(sidecar), trust_torchscript)
     path = Path(source.path)
     if source.sidecar is None:
         if path.suffix.lower() == ".onnx" or (path.is_file() and _is_torchscript(path)):
             raise BundleError(f"{path}: a foreign network needs a sidecar describing it (--sidecar FILE.yaml)")
         policy = _from_bundle(load_bundle(path), str(path))
     else:
-        policy = load_sidecar_policy(path, Path(source.sidecar))
+        policy = load_sidecar_policy(path, Path(source.sidecar), source.trust_torchscript)
     check_policy(policy)
     return policy
 
@@ -319,7 +324,11 @@ def _onnx_forward(path: Path) -> tuple[Callable[[np.ndarray], np.ndarray], dict[
     return forward, info
 
 
-def _torchscript_forward(path: Path) -> Callable[[np.ndarray], np.ndarray]:
+def _torchscript_forward(path: Path, trusted: bool) -> Callable[[np.ndarray], np.ndarray]:
+    if not trusted:
+        raise BundleError(f"{path}: a TorchScript network is code (loading it runs its __setstate__, every step its "
+                          "forward); pass --trust-torchscript if you trust its source, or export it to ONNX, which "
+                          "loads no code")
     try:
         module = torch.jit.load(str(path), map_location="cpu")
     except (RuntimeError, ValueError, OSError) as err:
@@ -329,8 +338,10 @@ def _torchscript_forward(path: Path) -> Callable[[np.ndarray], np.ndarray]:
     return _torch_forward(module)
 
 
-def load_sidecar_policy(path: Path, sidecar: Path) -> DeployPolicy:
+def load_sidecar_policy(path: Path, sidecar: Path, trust_torchscript: bool = False) -> DeployPolicy:
     """A foreign network (TorchScript or ONNX) described by a YAML/JSON sidecar (see the module docstring).
+
+    A TorchScript network loads only with ``trust_torchscript`` (see :class:`PolicySource`).
 
     Raises:
         BundleError: Unreadable files or an invalid sidecar field (named).
@@ -419,7 +430,7 @@ def load_sidecar_policy(path: Path, sidecar: Path) -> DeployPolicy:
             gains = _gains(entry["pd_gains"], f"{label}.pd_gains", count)
         file = Path(path) if entry.get("file") is None else (sidecar.parent / str(entry["file"]))
         files[name] = str(file)
-        networks[name] = _foreign_network(name, file, scale, gains)
+        networks[name] = _foreign_network(name, file, scale, gains, trust_torchscript)
     summary = {
         "origin": "foreign",
         "source": str(path),
@@ -462,14 +473,15 @@ def load_sidecar_policy(path: Path, sidecar: Path) -> DeployPolicy:
     )
 
 
-def _foreign_network(name: str, file: Path, scale: list[float], gains: Gains | None) -> DeployNetwork:
+def _foreign_network(name: str, file: Path, scale: list[float], gains: Gains | None,
+                     trust_torchscript: bool = False) -> DeployNetwork:
     if not file.is_file():
         raise BundleError(f"{file}: no such file (network {name!r})")
     runtime = FOREIGN_SUFFIXES.get(file.suffix.lower())
     if runtime is None:
         raise BundleError(f"{file}: unknown network file type {file.suffix!r}; expected one of "
                           f"{sorted(FOREIGN_SUFFIXES)}")
-    forward = _onnx_forward(file)[0] if runtime == "onnx" else _torchscript_forward(file)
+    forward = _onnx_forward(file)[0] if runtime == "onnx" else _torchscript_forward(file, trust_torchscript)
     return DeployNetwork(name=name, action_type=ActionType(name), action_scale=np.asarray(scale, dtype=float),
                          pd_gains=gains, forward=forward, runtime=runtime)
 
@@ -597,7 +609,10 @@ def check_policy(policy: DeployPolicy) -> RobotSpec:
     probe = np.zeros(policy.obs_dim)
     for name, network in policy.networks.items():
         try:
-            out = network.forward(probe)
+            out = _probe(network.forward, probe, PROBE_TIMEOUT_S)
+        except TimeoutError:
+            raise PolicyError(f"{where}: network {name!r} did not return within {PROBE_TIMEOUT_S} s on one "
+                              "observation (one control step has 0.02 s); refusing to run it") from None
         except Exception as err:  # torch/onnxruntime raise assorted errors on a wrong input size
             raise PolicyError(f"{where}: network {name!r} does not accept an observation of size {policy.obs_dim} "
                               f"(the sum of obs_layout dims): {type(err).__name__}: {str(err).splitlines()[0][:200]}"
@@ -607,6 +622,36 @@ def check_policy(policy: DeployPolicy) -> RobotSpec:
         if not np.all(np.isfinite(out)):
             raise PolicyError(f"{where}: network {name!r} returns non-finite values on a zero observation")
     return spec
+
+
+PROBE_TIMEOUT_S = 10.0
+"""How long the load-time probe waits for one forward pass [s] (a policy step needs well under 0.02 s)."""
+
+
+def _probe(forward: Callable[[np.ndarray], np.ndarray], obs: np.ndarray, timeout_s: float) -> np.ndarray:
+    """``forward(obs)`` in a daemon thread; ``TimeoutError`` when it has not returned after ``timeout_s``.
+
+    A network that never returns (a foreign TorchScript ``forward`` can loop forever) is left running in its daemon
+    thread, which does not keep the process alive; the caller reports the error and exits.
+    """
+    import threading
+
+    result: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            result["out"] = forward(obs)
+        except BaseException as err:  # handed to the caller's thread, which raises it
+            result["error"] = err
+
+    thread = threading.Thread(target=run, name="policy-probe", daemon=True)
+    thread.start()
+    thread.join(timeout_s)
+    if thread.is_alive():
+        raise TimeoutError
+    if "error" in result:
+        raise result["error"]
+    return result["out"]
 
 
 def joint_permutation(policy_joints: Sequence[str], model_joints: Sequence[str]) -> np.ndarray:

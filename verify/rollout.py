@@ -393,6 +393,10 @@ def run_rollout(policy: DeployPolicy, controller: ControllerKind | str, level: i
         t = k * policy.control_dt
         command = command_at(schedule, t)
         joint_command = law.step(observation_terms(state, command, policy.default_joint_pos))
+        if not (np.all(np.isfinite(joint_command.feedforward)) and np.all(np.isfinite(joint_command.target))):
+            # the network's output, not the physics, went non-finite: end this rollout, not the sweep
+            fall_reason, fall_time = "policy_nonfinite", t
+            break
         actuation[built.input_index] = joint_command.feedforward
         desired[built.input_index] = joint_command.target
         desired[count + built.input_index] = joint_command.target_vel
