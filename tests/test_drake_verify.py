@@ -584,7 +584,7 @@ def test_hostile_sidecars_are_one_line_errors(tmp_path, name, text, message):
     path.write_text(text)
     with pytest.raises(BundleError, match=message) as info:
         _read_sidecar(path)
-    assert str(path) in str(info.value)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)  # one line
 
 
 def test_an_oversized_sidecar_is_refused(tmp_path):

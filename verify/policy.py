@@ -516,7 +516,7 @@ def _read_sidecar(sidecar: Path) -> dict[str, Any]:
                else yaml.load(text, Loader=NoAliasLoader))  # noqa: S506 (a SafeLoader subclass)
     except (json.JSONDecodeError, yaml.YAMLError, ValueError) as err:
         raise BundleError(f"{sidecar}: not valid {'JSON' if sidecar.suffix.lower() == '.json' else 'YAML'} "
-                          f"({str(err)[:200]})") from None
+                          f"({' '.join(str(err).split())[:300]})") from None
     if not isinstance(raw, dict):
         raise BundleError(f"{sidecar}: top level is {type(raw).__name__}, expected a mapping (see verify/policy.py)")
     return raw
