@@ -169,7 +169,12 @@ def _load_position_actor(cfg: Config, scale: Scale, run_dir: Path, env):
 
 
 def collect(cfg: Config, scale: Scale, run_dir: Path, actor=None):
-    """Roll the position policy out deterministically, one world per command, and save ``imitation.npz``."""
+    """Roll the position policy out deterministically, one world per command, and save ``imitation.npz``.
+
+    With ``train.collect.switch_s`` > 0 each world moves on through the grid every ``switch_s`` seconds (segment s
+    of world i: grid entry (i + s x shift) mod n, shift about a third of the grid so that consecutive commands
+    differ in more than one component); the per-step commands are recorded with the states.
+    """
     from dataclasses import replace
 
     from decap_diff.imitation import ImitationData, save_imitation
@@ -186,12 +191,21 @@ def collect(cfg: Config, scale: Scale, run_dir: Path, actor=None):
     env = LeggedEnv(env_cfg, _sim_cfg(cfg, scale, len(grid)), seed=cfg.train.seed)
     if actor is None:
         actor = _load_position_actor(cfg, scale, run_dir, env)
-    env.set_commands(torch.as_tensor(grid, dtype=torch.float32, device=env.torch_device))
-    records = {k: [] for k in ("q", "h", "ee", "fz")}
+    n = len(grid)
+    period = round(cfg.train.collect.switch_s / cfg.sim.control_dt) if cfg.train.collect.switch_s > 0 else 0
+    shift = max(1, n // 3 + 1) if n > 1 else 0
+    segment_grid = [torch.as_tensor(np.roll(grid, -s * shift, axis=0), dtype=torch.float32, device=env.torch_device)
+                    for s in range(T // period + 1 if period else 1)]
+    env.set_commands(segment_grid[0])
+    records = {k: [] for k in ("q", "h", "ee", "fz", "cmd")}
     fell = torch.zeros(env.num_envs, dtype=torch.bool, device=env.torch_device)
     obs = env.get_observations()
     with torch.inference_mode():
-        for _ in range(T):
+        for t in range(T):
+            if period and t > 0 and t % period == 0:
+                env.set_commands(segment_grid[t // period])
+                obs = env.get_observations()
+            records["cmd"].append(env.commands.clone())  # the command this step was taken under
             obs, _, dones, extras = env.step(actor(obs))
             fell |= dones & ~extras["time_outs"]
             f = env.frame
@@ -208,11 +222,12 @@ def collect(cfg: Config, scale: Scale, run_dir: Path, actor=None):
     commands = grid[keep]
     data = ImitationData(
         q_ref=stack["q"], base_height=stack["h"], ee_pos_body=stack["ee"], foot_height=stack["fz"],
-        cmd_lin_vel=np.repeat(commands[:, None, :2], T, axis=1), cmd_ang_vel=np.repeat(commands[:, None, 2], T, axis=1),
+        cmd_lin_vel=stack["cmd"][..., :2], cmd_ang_vel=stack["cmd"][..., 2],
         meta={"robot": env.spec.name, "joint_names": env.spec.joint_names, "foot_names": list(env.spec.feet),
               "dt": env.sim_cfg.control_dt, "source_policy": str(Path(cfg.position_policy) if cfg.position_policy
                                                         else run_dir / "position" / "checkpoint.pt"),
-              "seed": cfg.train.seed, "commands": commands.tolist(), "fell": int(fell.sum())},
+              "seed": cfg.train.seed, "commands": commands.tolist(), "fell": int(fell.sum()),
+              "switch_s": cfg.train.collect.switch_s},
     )
     path = save_imitation(data, run_dir / "imitation.npz")
     print(f"[collect] {data.trajectory_count} trajectories x {T} steps ({int(fell.sum())} of {len(grid)} fell) "

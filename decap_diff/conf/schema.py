@@ -46,12 +46,17 @@ class CollectCfg:
         lin_vel_y: Commanded lateral velocities [m/s].
         ang_vel_z: Commanded yaw rates [rad/s].
         steps: Steps per trajectory (T); 0 means one full episode.
+        switch_s: Seconds between command switches within a trajectory; 0 holds one command per trajectory. With
+            switches, segment s of trajectory i follows command (i + s x shift) of the grid, so every trajectory
+            moves through several commands and the torque policy sees the transitions in its reference (the
+            position policy saw them in training: commands resample every ``env.commands.resample_s``).
     """
 
     lin_vel_x: list[float] = field(default_factory=lambda: [-0.5, -0.25, 0.0, 0.25, 0.5])
     lin_vel_y: list[float] = field(default_factory=lambda: [-0.25, 0.0, 0.25])
     ang_vel_z: list[float] = field(default_factory=lambda: [-0.5, 0.0, 0.5])
     steps: int = 0
+    switch_s: float = 0.0
 
 
 @dataclass
@@ -164,6 +169,7 @@ def validate(cfg: Config) -> None:
     at_least("train.log_interval", train.log_interval, 1)
     at_least("train.eval_steps", train.eval_steps, 0)
     at_least("train.collect.steps", train.collect.steps, 0)
+    need(train.collect.switch_s >= 0, "train.collect.switch_s", train.collect.switch_s, "must be >= 0 (0: no switch)")
     for key in ("lin_vel_x", "lin_vel_y", "ang_vel_z"):
         need(len(getattr(train.collect, key)) > 0, f"train.collect.{key}", getattr(train.collect, key),
              "must list at least one command")
