@@ -220,7 +220,7 @@ def test_only_rank_0_writes_the_run_directory(first_launch):
     files = first_launch["files"]
     assert len([f for f in files if f.startswith("tb/events.out.tfevents.")]) == 1, files
     assert [f for f in files if not f.startswith("tb/")] == sorted([
-        ".hydra/config.yaml", ".hydra/hydra.yaml", ".hydra/overrides.yaml", "config.yaml", "imitation.npz",
+        ".hydra/config.yaml", ".hydra/hydra.yaml", ".hydra/overrides.yaml", ".lock", "config.yaml", "imitation.npz",
         "policy.pt", "policy_position.onnx", "policy_torque.onnx", "position/checkpoint.pt", "position/result.json",
         "summary.json", "torque/checkpoint.pt", "torque/result.json", "train.log"])
     stdout = first_launch["result"].stdout
