@@ -7,6 +7,7 @@ graph vs plain loop, config errors, and rsl-rl-lib's ``VecEnv`` contract through
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -373,22 +374,29 @@ def test_rsl_rl_on_policy_runner_learns_one_iteration(decap_env, tmp_path):
 # --- shaping, solver state after a blow-up, rejected actions, solver-limit counting ---------------------------------
 
 
+def _shaped_position_rewards() -> dict[str, float]:
+    """The Hydra default's shaping weights (``conf/rewards/shaped.yaml``), the one place they are written."""
+    import yaml
+
+    from decap_diff.sim import env as env_module
+
+    path = Path(env_module.__file__).resolve().parents[1] / "conf" / "rewards" / "shaped.yaml"
+    return yaml.safe_load(path.read_text())["env"]["position_rewards"]
+
+
 @pytest.fixture(scope="module")
 def shaped_env():
     """Go1, position actions with the default shaping terms, a standing reference, imitation scale 5, 4 worlds."""
     from decap_diff.imitation import standing_reference
     from decap_diff.robots import get_spec
-    from decap_diff.sim.env import _shaped_position_rewards
-
     sim = SimCfg(device="cpu", world_count=4)
-    cfg = EnvCfg(robot="go1", action_mode="position", position_rewards=_shaped_position_rewards(), imitation_scale=5.0)
+    cfg = EnvCfg(robot="go1", action_mode="position", position_rewards=_shaped_position_rewards(),
+                 imitation_scale=5.0)
     reference = standing_reference(get_spec("go1"), steps=50, dt=sim.control_dt, trajectories=1)
     return LeggedEnv(cfg, sim, reference=reference)
 
 
 def test_shaping_terms_join_the_position_stage_and_imitation_scale_spares_the_height_penalty(shaped_env):
-    from decap_diff.sim.env import _shaped_position_rewards
-
     dt = 0.02
     cfg = EnvCfg()
     expected = {n: w * dt for n, w in {**cfg.rewards, **_shaped_position_rewards()}.items()}

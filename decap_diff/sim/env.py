@@ -70,18 +70,6 @@ def _imitation_rewards() -> dict[str, float]:
     }
 
 
-def _shaped_position_rewards() -> dict[str, float]:
-    # Not in the paper: legged_gym-style shaping of the position stage (DecAP's Go1 position policy imitated an
-    # upright external gait instead). Used by the Hydra default `rewards=shaped`; EnvCfg() keeps the pure Table I.
-    return {
-        "base_height_l2": -30.0,  # the authors' imitation_height_penalty weight on the squared height error
-        "feet_air_time": 1.0,  # legged_gym
-        "feet_swing_height_l2": -20.0,  # unitree_rl_gym feet_swing_height
-        "joint_pos_limits_l1": -10.0,  # legged_gym dof_pos_limits (Go1/A1 configs)
-        "stand_still_l1": -0.5,  # own choice: weak, only inside the command dead band
-    }
-
-
 @dataclass
 class ShapingCfg:
     """Targets of the shaping terms (``sim/terms.py``; weights live in ``EnvCfg.position_rewards``).
