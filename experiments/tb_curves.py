@@ -49,7 +49,7 @@ def main(argv: list[str]) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = [("Train/mean_episode_reward", "mean episode reward"),
+    panels = [("Train/mean_reward", "mean episode reward (last 100 episodes)"),
               ("Episode_Reward/imitation_joint_pos_exp", "imitation joint-angle reward / episode"),
               ("Imitation/joint_rmse", "joint RMSE to reference [rad]"), ("Prior/weight", "prior weight w(t)")]
     fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.6))
@@ -58,13 +58,13 @@ def main(argv: list[str]) -> int:
             if stage != "torque":
                 continue
             # episode figures exist only for iterations in which some episode finished
-            episodic = key.startswith(("Train/", "Episode"))
+            episodic = key.startswith("Episode")
             its = [it for it in sorted(rows) if key in rows[it]
                    and (not episodic or rows[it].get("Episode/finished", 1) > 0)]
             ax.plot(its, [rows[it][key] for it in its], label=label)
         ax.set_title(title)
         ax.set_xlabel("PPO iteration")
-        if key == "Train/mean_episode_reward":
+        if key == "Train/mean_reward":
             ax.set_ylim(-50, 150)  # blown-up worlds (before the guard) produced rewards of -1e16
         if key == "Imitation/joint_rmse":
             ax.set_ylim(0, 0.5)  # blown-up worlds spike it to 1e4

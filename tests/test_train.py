@@ -105,10 +105,11 @@ def test_tensorboard_logs_rewards_prior_and_fps(run_dir):
     events = EventAccumulator(str(run_dir / "tb"))
     events.Reload()
     tags = set(events.Tags()["scalars"])
-    for tag in ("position/Episode_Reward/track_lin_vel_xy_exp", "position/Perf/fps",
+    for tag in ("position/Episode_Reward/track_lin_vel_xy_exp", "position/Perf/total_fps",
                 "torque/Episode_Reward/imitation_joint_pos_exp", "torque/Prior/weight",
-                "torque/Prior/share_of_torque", "torque/Perf/fps"):
-        assert tag in tags, tag
+                "torque/Prior/share_of_torque", "torque/Perf/total_fps", "torque/Policy/mean_std",
+                "torque/Loss/learning_rate", "torque/Perf/collection_time", "torque/Perf/learning_time"):
+        assert tag in tags, tag  # rsl_rl's names under the stage's
     assert len(events.Scalars("torque/Prior/weight")) == 2  # every iteration
 
 

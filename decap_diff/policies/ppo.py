@@ -141,7 +141,7 @@ class StageResult:
     iterations: int
     wall_s: float
     fps: float
-    mean_reward: float | None  # mean over the last 10 iterations in which episodes finished; None if none did
+    mean_reward: float | None  # rolling mean over the last EPISODE_WINDOW finished episodes; None if none finished
     mean_episode_length: float | None
     last_stats: dict
     param_digests: list[str] = field(default_factory=list)
@@ -149,8 +149,40 @@ class StageResult:
     resumed_wall_s: float = 0.0  # training-loop seconds of the segments before a resume (included in wall_s)
 
 
-def _mean(values: list[float]) -> float | None:
-    return float(sum(values) / len(values)) if values else None
+EPISODE_WINDOW = 100
+"""Finished episodes the rolling means cover (rsl_rl's ``Train/mean_reward`` window)."""
+
+
+class EpisodeWindow:
+    """Rolling means of episode reward and length over the last ``size`` finished episodes.
+
+    The env reports per iteration the mean over the episodes that ended in it and their count (one host read), not
+    each episode, so the window holds per-iteration (mean, count) entries and weighs them by count; the oldest
+    entry counts only with the episodes that still fit. Without it the per-iteration figure swings between the
+    time-outs (all worlds end together every episode length) and the few early falls in between.
+    """
+
+    def __init__(self, size: int = EPISODE_WINDOW) -> None:
+        self.size = size
+        self._entries: list[tuple[float, float, float]] = []  # (reward mean, length mean, episodes), oldest first
+
+    def add(self, reward: float, length: float, count: float) -> None:
+        """One iteration's finished episodes: their mean reward, mean length [steps] and number (> 0)."""
+        if count <= 0:
+            return
+        self._entries.append((reward, length, count))
+        while sum(c for _, _, c in self._entries[1:]) >= self.size:  # the oldest no longer counts at all
+            self._entries.pop(0)
+
+    def means(self) -> tuple[float | None, float | None]:
+        """(mean reward, mean length) over the last ``size`` episodes, or (None, None) before any ended."""
+        need, reward, length, total = float(self.size), 0.0, 0.0, 0.0
+        for r, n, c in reversed(self._entries):
+            weight = min(c, need - total)
+            if weight <= 0:
+                break
+            reward, length, total = reward + r * weight, length + n * weight, total + weight
+        return (reward / total, length / total) if total > 0 else (None, None)
 
 
 def _format_eta(seconds: float) -> str:
@@ -190,7 +222,7 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
     obs = env.get_observations()
     alg.train_mode()
     stage_start = time.time()
-    rewards_window, lengths_window = [], []
+    episodes = EpisodeWindow()
     stats: dict = {}
     fps_sum, fps_count = 0.0, 0
     for it in range(start_iteration, iterations):
@@ -211,19 +243,23 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
         fps_sum, fps_count = fps_sum + fps, fps_count + 1
         episode_reward = sum(v for k, v in stats.items() if k.startswith("Episode_Reward/"))
         if stats.get("Episode/finished", 0) > 0:
-            rewards_window.append(episode_reward)
-            lengths_window.append(stats["Episode/length"])
+            episodes.add(episode_reward, stats["Episode/length"], stats["Episode/finished"])
+        mean_reward, mean_length = episodes.means()
         if writer is not None:
+            # rsl_rl's tags (Train/, Policy/, Perf/, Loss/) under the stage's name; Episode_Reward/<term> are the
+            # per-iteration means over the episodes that ended in it, as Isaac Lab logs them
             for key, value in stats.items():
                 writer.add_scalar(f"{name}/{key}", value, it)
             for key, value in losses.items():
                 writer.add_scalar(f"{name}/Loss/{key}", value, it)
-            writer.add_scalar(f"{name}/Perf/fps", fps, it)
-            writer.add_scalar(f"{name}/Perf/collect_s", t1 - t0, it)
-            writer.add_scalar(f"{name}/Perf/learn_s", t2 - t1, it)
-            writer.add_scalar(f"{name}/Policy/learning_rate", alg.learning_rate, it)
-            writer.add_scalar(f"{name}/Policy/action_std", float(alg.actor.output_std.detach().mean()), it)
-            writer.add_scalar(f"{name}/Train/mean_episode_reward", episode_reward, it)
+            writer.add_scalar(f"{name}/Loss/learning_rate", alg.learning_rate, it)
+            writer.add_scalar(f"{name}/Perf/total_fps", fps, it)
+            writer.add_scalar(f"{name}/Perf/collection_time", t1 - t0, it)
+            writer.add_scalar(f"{name}/Perf/learning_time", t2 - t1, it)
+            writer.add_scalar(f"{name}/Policy/mean_std", float(alg.actor.output_std.detach().mean()), it)
+            if mean_reward is not None:
+                writer.add_scalar(f"{name}/Train/mean_reward", mean_reward, it)
+                writer.add_scalar(f"{name}/Train/mean_episode_length", mean_length, it)
         done = it + 1
         if not dist.is_main:
             continue
@@ -236,22 +272,22 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
             extra = f" | w {stats['Prior/weight']:.3f}" if "Prior/weight" in stats else ""
             if "Imitation/joint_rmse" in stats:
                 extra += f" | q rmse {stats['Imitation/joint_rmse']:.3f}"
-            if stats.get("Episode/finished", 0) > 0:
-                episodes = f"reward {episode_reward:.3f} | ep len {stats['Episode/length']:.0f}"
-            else:  # no episode ended in this iteration: there is no episode figure to show
-                episodes = "reward - | ep len -"
-            print(f"[{name}] it {done}/{iterations} | {fps / 1e3:.1f}k steps/s | {episodes}{extra} "
+            if mean_reward is not None:  # rolling over the last EPISODE_WINDOW episodes
+                shown = f"reward {mean_reward:.3f} | ep len {mean_length:.0f}"
+            else:  # no episode has ended yet: there is no episode figure to show
+                shown = "reward - | ep len -"
+            print(f"[{name}] it {done}/{iterations} | {fps / 1e3:.1f}k steps/s | {shown}{extra} "
                   f"| ETA {_format_eta(eta)}", flush=True)
     digests = dist.gather_objects(state_digest(alg._raw_actor.state_dict(), alg._raw_critic.state_dict()))
     if len(set(digests)) > 1 and dist.is_main:
         log.warning("[%s] the ranks ended with different networks: %s", name, digests)
-    window = slice(-10, None)
+    final_reward, final_length = episodes.means()
     return StageResult(
         iterations=iterations,
         wall_s=resumed_wall_s + time.time() - stage_start,
         fps=fps_sum / max(fps_count, 1),
-        mean_reward=_mean(rewards_window[window]),
-        mean_episode_length=_mean(lengths_window[window]),
+        mean_reward=final_reward,
+        mean_episode_length=final_length,
         last_stats=stats,
         param_digests=digests,
         params_in_sync=len(set(digests)) == 1,

@@ -21,7 +21,7 @@ from common import parser, shared_stage, torque_row, train, write_csv  # noqa: E
 from tb_curves import read_scalars  # noqa: E402
 
 METHODS = {"decap": "exponential", "imitation_only": "none"}
-CURVES = ("Train/mean_episode_reward", "Episode_Reward/imitation_joint_pos_exp", "Imitation/joint_rmse")
+CURVES = ("Train/mean_reward", "Episode_Reward/imitation_joint_pos_exp", "Imitation/joint_rmse")
 
 
 def main() -> int:
@@ -45,7 +45,7 @@ def main() -> int:
             for key in CURVES:
                 # episode figures exist only where an episode finished in that iteration
                 values = [r[it][key] for r in runs if it in r and key in r[it]
-                          and (not key.startswith(("Train/", "Episode")) or r[it].get("Episode/finished", 1) > 0)]
+                          and (not key.startswith("Episode") or r[it].get("Episode/finished", 1) > 0)]
                 row[f"{key}_mean"] = statistics.fmean(values) if values else ""
                 row[f"{key}_std"] = statistics.pstdev(values) if len(values) > 1 else ""
             row["prior_weight"] = next((r[it]["Prior/weight"] for r in runs if it in r and "Prior/weight" in r[it]),
