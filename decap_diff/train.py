@@ -154,16 +154,27 @@ def _ppo_stage(cfg: Config, scale: Scale, run_dir: Path, name: str, env, writer,
     return {"alg": alg, "record": record}
 
 
-def _load_position_actor(cfg: Config, scale: Scale, run_dir: Path, env):
-    """The trained position policy (rsl-rl MLPModel) from this run or ``position_policy=``."""
+def _position_checkpoint(cfg: Config, run_dir: Path) -> Path:
+    """The position stage's checkpoint: ``position_policy=`` if given, else this run's."""
+    return Path(cfg.position_policy) if cfg.position_policy else run_dir / "position" / "checkpoint.pt"
+
+
+def _load_position_alg(cfg: Config, path: Path, env):
+    """PPO for the position-mode ``env`` with the actor of the checkpoint at ``path`` (checked against the robot)."""
     from decap_diff.policies.ppo import build_ppo, load_checkpoint
 
-    path = Path(cfg.position_policy) if cfg.position_policy else run_dir / "position" / "checkpoint.pt"
-    if not path.exists():
-        raise FileNotFoundError(f"no position policy at {path}: run stage=position first or pass position_policy=")
     alg = build_ppo(env, cfg.train.ppo, cfg.train.seed)
     alg.load(load_checkpoint(path, env.spec), {"actor": True, "critic": False, "optimizer": False, "iteration": False,
-                                     "rnd": False}, strict=True)
+                                               "rnd": False}, strict=True)
+    return alg
+
+
+def _load_position_actor(cfg: Config, scale: Scale, run_dir: Path, env):
+    """The trained position policy (rsl-rl MLPModel) from this run or ``position_policy=``."""
+    path = _position_checkpoint(cfg, run_dir)
+    if not path.exists():
+        raise FileNotFoundError(f"no position policy at {path}: run stage=position first or pass position_policy=")
+    alg = _load_position_alg(cfg, path, env)
     alg.eval_mode()
     return alg.actor
 
@@ -224,8 +235,7 @@ def collect(cfg: Config, scale: Scale, run_dir: Path, actor=None):
         q_ref=stack["q"], base_height=stack["h"], ee_pos_body=stack["ee"], foot_height=stack["fz"],
         cmd_lin_vel=stack["cmd"][..., :2], cmd_ang_vel=stack["cmd"][..., 2],
         meta={"robot": env.spec.name, "joint_names": env.spec.joint_names, "foot_names": list(env.spec.feet),
-              "dt": env.sim_cfg.control_dt, "source_policy": str(Path(cfg.position_policy) if cfg.position_policy
-                                                        else run_dir / "position" / "checkpoint.pt"),
+              "dt": env.sim_cfg.control_dt, "source_policy": str(_position_checkpoint(cfg, run_dir)),
               "seed": cfg.train.seed, "commands": commands.tolist(), "fell": int(fell.sum()),
               "switch_s": cfg.train.collect.switch_s},
     )
@@ -541,17 +551,13 @@ def _position_alg_for_export(cfg: Config, scale: Scale, run_dir: Path, env):
     """Rebuild the position stage's PPO from its checkpoint (for a torque-only run), or None if there is none."""
     from dataclasses import replace
 
-    from decap_diff.policies.ppo import build_ppo, load_checkpoint
     from decap_diff.sim.env import LeggedEnv
 
-    path = Path(cfg.position_policy) if cfg.position_policy else run_dir / "position" / "checkpoint.pt"
+    path = _position_checkpoint(cfg, run_dir)
     if not path.exists():
         return None
     pos_env = LeggedEnv(_env_cfg(cfg, "position"), replace(env.sim_cfg, world_count=2), seed=cfg.train.seed)
-    alg = build_ppo(pos_env, cfg.train.ppo, cfg.train.seed)
-    alg.load(load_checkpoint(path, env.spec), {"actor": True, "critic": False, "optimizer": False, "iteration": False,
-                                     "rnd": False}, strict=True)
-    return alg
+    return _load_position_alg(cfg, path, pos_env)
 
 
 def _print_summary(summary: dict) -> None:
