@@ -83,8 +83,8 @@ def rollout(bundle, controller: str, commands: np.ndarray, seconds: float, devic
             ) -> dict[str, np.ndarray]:
     """One world per command, the controller's networks in the loop, on flat ground from the standing spawn.
 
-    Worlds are never reset; the loop stops early once every world has fallen (so the traces may be shorter than
-    ``seconds``).
+    Worlds are never reset; the loop stops early once every world has fallen, checked once per simulated second
+    (so the traces may be shorter than ``seconds``). The traces stay on the device until the end.
 
     Args:
         bundle: A checked :class:`decap_diff.policies.bundle.PolicyBundle` (:func:`decap_diff.play.check_bundle`).
@@ -117,10 +117,12 @@ def rollout(bundle, controller: str, commands: np.ndarray, seconds: float, devic
     own_last = {name: torch.zeros(env.num_envs, bundle.joint_count, device=dev) for name in networks[1:]}
     env.set_commands(torch.as_tensor(commands, dtype=torch.float32, device=dev))
     min_height = collapse_height(spec)
-    trace = {k: [] for k in ("base_height", "foot_height", "foot_contact", "joint_pos_rel", "lin_vel", "rpy")}
+    trace = {k: [] for k in ("base_height", "foot_height", "foot_contact", "joint_pos_rel", "lin_vel", "quat")}
+    steps = round(seconds / bundle.control_dt)
+    check_every = max(1, round(1.0 / bundle.control_dt))  # one host read a simulated second for the early stop
     fallen = np.zeros(env.num_envs, dtype=bool)
     with torch.no_grad():
-        for _ in range(round(seconds / bundle.control_dt)):
+        for step in range(steps):
             raw = {name: torch.clamp(actors[name](policy_observation(env, bundle, own_last.get(name))),
                                      -bundle.action_clip, bundle.action_clip) for name in networks}
             if controller == "assisted":
@@ -128,15 +130,18 @@ def rollout(bundle, controller: str, commands: np.ndarray, seconds: float, devic
             own_last.update({name: raw[name] for name in own_last})
             env.step(raw[networks[0]][:, to_env])
             f = env.frame
+            # the traces stay on the device until the end: a copy to the host every step waits for the GPU
             for key, value in (("base_height", f.base_height), ("foot_height", f.foot_height),
                                ("foot_contact", f.foot_contact > 0), ("joint_pos_rel", f.joint_pos_rel),
-                               ("lin_vel", f.base_lin_vel_b)):
-                trace[key].append(value.detach().to("cpu", copy=True).numpy())
-            trace["rpy"].append(roll_pitch_yaw(f.base_quat_w.detach().to("cpu", copy=True).numpy()))
-            fallen |= _fell(trace["base_height"][-1], trace["rpy"][-1], min_height, cfg.max_tilt)
-            if fallen.all():
-                break
-    out = {k: np.stack(v) for k, v in trace.items()}
+                               ("lin_vel", f.base_lin_vel_b), ("quat", f.base_quat_w)):
+                trace[key].append(value.detach().clone())
+            if (step + 1) % check_every == 0 and step + 1 < steps:
+                recent = [torch.stack(trace[k][-check_every:]).cpu().numpy() for k in ("base_height", "quat")]
+                fallen |= _fell(recent[0], roll_pitch_yaw(recent[1]), min_height, cfg.max_tilt).any(axis=0)
+                if fallen.all():
+                    break  # every world has fallen: nothing left to measure
+    out = {k: torch.stack(v).cpu().numpy() for k, v in trace.items()}
+    out["rpy"] = roll_pitch_yaw(out.pop("quat"))
     fell = _fell(out["base_height"], out["rpy"], min_height, cfg.max_tilt)
     out["fall_step"] = np.where(fell.any(axis=0), fell.argmax(axis=0), fell.shape[0])
     return out
