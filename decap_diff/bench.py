@@ -1,4 +1,10 @@
-"""``python -m decap_diff.bench physics|env|train``: measured throughput, JSON out.
+"""``python -m decap_diff.bench physics|env|train|profile|update``: measured throughput, JSON out.
+
+``profile`` splits PPO iterations into phases (physics substeps, the env's torch side, actor, storage, returns,
+update, statistics) with a device sync around each, and reports seconds per iteration of each phase beside the
+unsynchronised iteration time measured in the same run (the syncs remove overlap, so the phases add up to more).
+``update`` times one PPO update of each path (rsl-rl-lib's, sync-free, CUDA graph) on one stored rollout and
+reports how far their networks end apart.
 
 Every mode also measures raw physics on the same model and world count in the same run (the substeps alone,
 graph-captured, under fixed random torques) and reports ``ratio`` = measured / raw. Policy steps per second
@@ -12,6 +18,8 @@ import json
 import sys
 import time
 from dataclasses import replace
+
+from decap_diff.conf.schema import PPO_UPDATES
 
 
 def _sync(device) -> None:
@@ -52,12 +60,12 @@ def env_steps(env, steps: int) -> float:
     return steps * env.num_envs / (time.perf_counter() - t0)
 
 
-def train_iterations(env, iterations: int) -> dict:
+def train_iterations(env, iterations: int, update: str = "rsl") -> dict:
     """Policy steps/s of full PPO iterations (rollout + update), and the split of one iteration's time."""
     from decap_diff.conf.schema import PPOCfg
     from decap_diff.policies.ppo import build_ppo, train_stage
 
-    alg = build_ppo(env, PPOCfg(), seed=0)
+    alg = build_ppo(env, PPOCfg(update=update), seed=0)
     import tempfile
     from pathlib import Path
 
@@ -73,6 +81,107 @@ def train_iterations(env, iterations: int) -> dict:
     return {"policy_steps_per_s": steps / elapsed, "iteration_s": elapsed / iterations, "stage_fps_mean": result.fps}
 
 
+PHASES = ("physics", "env_torch", "actor", "storage", "returns", "update", "stats")
+
+
+def profile_iterations(env, iterations: int, update: str = "rsl") -> dict:
+    """Seconds per PPO iteration of each phase (a device sync around each), after one warm-up iteration."""
+    import torch
+
+    from decap_diff.conf.schema import PPOCfg
+    from decap_diff.policies.ppo import build_ppo
+
+    alg = build_ppo(env, PPOCfg(update=update), seed=0)
+    device = env.model.device
+    seconds = dict.fromkeys(PHASES, 0.0)
+    simulate = env._simulate
+
+    def timed_simulate():
+        _sync(device)
+        t = time.perf_counter()
+        simulate()
+        _sync(device)
+        seconds["physics"] += time.perf_counter() - t
+
+    env._simulate = timed_simulate
+    obs = env.get_observations()
+    alg.train_mode()
+
+    def phase(name, fn, *args):
+        _sync(device)
+        t = time.perf_counter()
+        out = fn(*args)
+        _sync(device)
+        seconds[name] += time.perf_counter() - t
+        return out
+
+    try:
+        for it in range(iterations + 1):
+            if it == 1:  # the first iteration compiles and captures: not counted
+                for name in seconds:
+                    seconds[name] = 0.0
+            with torch.inference_mode():
+                for _ in range(alg.storage.num_transitions_per_env):
+                    actions = phase("actor", alg.act, obs)
+                    physics_before = seconds["physics"]
+                    obs, rewards, dones, extras = phase("env_torch", env.step, actions)
+                    seconds["env_torch"] -= seconds["physics"] - physics_before
+                    phase("storage", alg.process_env_step, obs, rewards, dones, extras)
+                phase("returns", alg.compute_returns, obs)
+            phase("update", alg.update)
+            phase("stats", env.pop_episode_stats)
+    finally:
+        env._simulate = simulate
+    per_iteration = {name: value / iterations for name, value in seconds.items()}
+    return {"phase_s_per_iteration": per_iteration, "phases_sum_s": sum(per_iteration.values())}
+
+
+def update_comparison(env, repeats: int) -> dict:
+    """Seconds per PPO update of each update path on one stored rollout, and how far their networks end apart.
+
+    Every path starts from copies of the same networks and storage and draws the same minibatch permutations;
+    ``max_param_diff`` is the largest parameter difference to rsl-rl-lib's update after ``repeats`` updates.
+    """
+    import copy
+
+    import torch
+
+    from decap_diff.conf.schema import PPOCfg
+    from decap_diff.policies.ppo import build_ppo
+    from decap_diff.policies.update import SyncFreeUpdate
+
+    base = build_ppo(env, PPOCfg(), seed=0)
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(base.storage.num_transitions_per_env):
+            actions = base.act(obs)
+            obs, rewards, dones, extras = env.step(actions)
+            base.process_env_step(obs, rewards, dones, extras)
+        base.compute_returns(obs)
+    out, finals = {}, {}
+    for mode in PPO_UPDATES:
+        alg = copy.deepcopy(base)
+        if mode != "rsl":
+            SyncFreeUpdate(alg, graph=mode == "graph")
+        times = []
+        for i in range(repeats):
+            torch.manual_seed(100 + i)
+            _sync(env.model.device)
+            t = time.perf_counter()
+            alg.update()
+            _sync(env.model.device)
+            times.append(time.perf_counter() - t)
+        finals[mode] = [p.detach().clone() for p in (*alg.actor.parameters(), *alg.critic.parameters())]
+        out[mode] = {"first_update_s": times[0], "update_s": sum(times[1:]) / max(len(times) - 1, 1),
+                     "learning_rate": alg.learning_rate}
+    for mode in PPO_UPDATES:
+        out[mode]["max_param_diff"] = max(float((p - q).abs().max()) for p, q in zip(finals[mode], finals["rsl"],
+                                                                                    strict=True))
+    out["graph_vs_sync_free_max_param_diff"] = max(
+        float((p - q).abs().max()) for p, q in zip(finals["graph"], finals["sync_free"], strict=True))
+    return out
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -82,7 +191,7 @@ def _positive_int(text: str) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m decap_diff.bench", description=__doc__.split("\n")[0])
-    parser.add_argument("mode", choices=("physics", "env", "train"))
+    parser.add_argument("mode", choices=("physics", "env", "train", "profile", "update"))
     parser.add_argument("--robot", default="go1")
     parser.add_argument("--action-mode", default="decap_torque", choices=("position", "torque", "decap_torque"))
     parser.add_argument("--device", default="", help="cuda, cuda:N or cpu (default: CUDA when present)")
@@ -92,6 +201,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="MuJoCo-Warp solver iterations (default: SimCfg's)")
     parser.add_argument("--ls-iterations", type=_positive_int, default=None,
                         help="MuJoCo-Warp line-search iterations (default: SimCfg's)")
+    parser.add_argument("--update", default="rsl", choices=PPO_UPDATES,
+                        help="PPO update of train/profile (decap_diff.policies.update)")
     parser.add_argument("--json", default="", help="write the result here")
     args = parser.parse_args(argv)
 
@@ -139,9 +250,15 @@ def main(argv: list[str] | None = None) -> int:
     elif args.mode == "env":
         env._reset_worlds(torch.ones(env.num_envs, dtype=torch.bool, device=env.torch_device))
         result["policy_steps_per_s"] = env_steps(env, args.steps)
+    elif args.mode == "update":
+        result["updates"] = update_comparison(env, max(2, args.steps))
+        result["policy_steps_per_s"] = raw
     else:
         env._reset_worlds(torch.ones(env.num_envs, dtype=torch.bool, device=env.torch_device))
-        result.update(train_iterations(env, max(1, args.steps)))
+        result["update"] = args.update
+        result.update(train_iterations(env, max(1, args.steps), args.update))
+        if args.mode == "profile":
+            result.update(profile_iterations(env, max(1, args.steps), args.update))
     result["ratio"] = result["policy_steps_per_s"] / raw
     # share of the timed env steps' world-steps in which the solver hit a limit (raw physics steps are not counted)
     stats = env.pop_episode_stats()

@@ -238,7 +238,8 @@ class DeployEnv(LeggedEnv):
 
     ``position`` and ``torque`` are the env's own action modes; ``assisted`` runs mode ``torque`` and adds, in
     :meth:`_apply_action`, the PD toward :attr:`assist_target` with weight 1, so each substep applies
-    ``τ = clamp(s·a + Kp (q* − q) − Kd q̇, ±τ_max)`` with the gains written by :meth:`set_gains`.
+    ``τ = clamp(s·a + Kp (q* − q) − Kd q̇, ±τ_max)`` with the gains written by
+    :meth:`~decap_diff.sim.env.LeggedEnv.set_pd_gains`.
 
     Args:
         cfg: Environment settings (action mode ``position`` or ``torque``).
@@ -257,21 +258,6 @@ class DeployEnv(LeggedEnv):
         self.assist_target = self.default_joint_pos.expand(self.num_envs, -1).clone()
         """Joint targets q* of the assisted PD [rad], shape (world_count, joint_count), env joint order."""
         self._hold_resets = True
-
-    def set_gains(self, kp: np.ndarray, kd: np.ndarray, torque_limits: np.ndarray | None = None) -> None:
-        """Write the PD gains (and torque limits) the substep kernel reads, env joint order, each shape (J,).
-
-        Args:
-            kp: Stiffness [N·m/rad].
-            kd: Damping [N·m·s/rad].
-            torque_limits: Symmetric torque limits [N·m]; ``None`` keeps the spec's effort limits.
-        """
-        self._wp_kp.assign(np.asarray(kp, dtype=np.float32))
-        self._wp_kd.assign(np.asarray(kd, dtype=np.float32))
-        if torque_limits is not None:
-            self._wp_limit.assign(np.asarray(torque_limits, dtype=np.float32))
-            self.effort_limit.copy_(torch.as_tensor(np.asarray(torque_limits), dtype=torch.float32,
-                                                    device=self.torch_device))
 
     def _apply_action(self) -> None:
         super()._apply_action()
@@ -330,7 +316,7 @@ def build_env(bundle: PolicyBundle, controller: str, cfg: PlayCfg) -> DeployEnv:
     kp, kd = controller_gains(bundle, controller)
     effort = np.array([j.effort for j in spec.actuated_joints], dtype=float)
     limits = np.minimum(np.asarray(bundle.torque_limits, dtype=float)[to_env], effort)
-    env.set_gains(kp[to_env], kd[to_env], limits)
+    env.set_pd_gains(kp[to_env], kd[to_env], limits)
     return env
 
 

@@ -101,10 +101,14 @@ def _sim_cfg(cfg: Config, scale: Scale, world_count: int | None = None):
     return replace(cfg.sim, device=scale.device, world_count=world_count or scale.world_count)
 
 
-def _env_cfg(cfg: Config, mode: str):
+def _env_cfg(cfg: Config, mode: str, randomized: bool = True):
+    """The run's env settings in action mode ``mode``; ``randomized=False`` drops the domain randomization (the
+    imitation data and the prior-free evaluation are recorded on the nominal robot)."""
     from dataclasses import replace
 
-    return replace(cfg.env, action_mode=mode)
+    from decap_diff.sim.randomization import RandomizationCfg
+
+    return replace(cfg.env, action_mode=mode, **({} if randomized else {"randomization": RandomizationCfg()}))
 
 
 def _writer(run_dir: Path):
@@ -196,7 +200,7 @@ def collect(cfg: Config, scale: Scale, run_dir: Path, actor=None):
     T = scale.collect_steps
     # The episode is made one step longer than the collection, so that no time-out reset lands inside it: a reset
     # at the last step would record the re-spawned robot (the default pose at spawn height) as the reference.
-    env_cfg = replace(_env_cfg(cfg, "position"), reset_joint_scale=(1.0, 1.0), reset_base_vel=0.0,
+    env_cfg = replace(_env_cfg(cfg, "position", randomized=False), reset_joint_scale=(1.0, 1.0), reset_base_vel=0.0,
                       commands=replace(cfg.env.commands, resample_s=0.0),
                       episode_length_s=(T + 1) * cfg.sim.control_dt)
     env = LeggedEnv(env_cfg, _sim_cfg(cfg, scale, len(grid)), seed=cfg.train.seed)
@@ -279,8 +283,8 @@ def evaluate_without_prior(cfg: Config, scale: Scale, actor, reference, steps: i
     from decap_diff.sim.env import LeggedEnv
 
     worlds = min(scale.world_count, 256)
-    env = LeggedEnv(replace(_env_cfg(cfg, "torque"), reset_joint_scale=(1.0, 1.0), reset_base_vel=0.0),
-                    _sim_cfg(cfg, scale, worlds), reference=reference, seed=cfg.train.seed + 1)
+    env_cfg = replace(_env_cfg(cfg, "torque", randomized=False), reset_joint_scale=(1.0, 1.0), reset_base_vel=0.0)
+    env = LeggedEnv(env_cfg, _sim_cfg(cfg, scale, worlds), reference=reference, seed=cfg.train.seed + 1)
     obs = env.get_observations()
     falls = torch.zeros((), device=env.torch_device)
     reward = torch.zeros((), device=env.torch_device)

@@ -137,19 +137,7 @@ def test_set_commands_reaches_the_observation(position_env):
 
 def _one_substep(env) -> None:
     """One iteration of ``LeggedEnv._substeps``: the torque kernel, then the solver (same arguments)."""
-    import warp as wp
-
-    from decap_diff.sim.kernels import joint_torque_kernel
-
-    layout = env.layout
-    wp.launch(
-        joint_torque_kernel,
-        dim=(env.num_envs, env.num_actions),
-        inputs=[env.state_0.joint_q, env.state_0.joint_qd, env._wp_tau_ff, env._wp_q_target, env._wp_kp, env._wp_kd,
-                env._wp_pd_weight, env._wp_limit, layout.coord_count, FREE_COORDS, layout.dof_count, FREE_DOFS],
-        outputs=[env.control.joint_f, env._wp_tau, env._wp_tau_pd],
-        device=env.model.device,
-    )
+    env._launch_torque()
     env.solver.step(env.state_0, env.state_1, env.control, None, env.sim_cfg.dt)
     env.state_0, env.state_1 = env.state_1, env.state_0
 

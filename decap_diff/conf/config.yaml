@@ -4,6 +4,7 @@ defaults:
   - rewards: shaped
   - prior: exponential
   - terrain: flat
+  - randomization: none
   - train: default
   - _self_
 

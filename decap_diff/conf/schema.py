@@ -14,6 +14,10 @@ from decap_diff.sim.model import SimCfg
 STAGES = ("position", "collect", "torque", "all")
 
 
+PPO_UPDATES = ("rsl", "sync_free", "graph")
+"""``train.ppo.update``: rsl-rl-lib's update, the same without host reads, or that captured in a CUDA graph."""
+
+
 @dataclass
 class PPOCfg:
     """PPO hyperparameters (rsl-rl-lib); defaults are the paper's (legged_gym's)."""
@@ -35,6 +39,9 @@ class PPOCfg:
     activation: str = "elu"
     init_noise_std: float = 1.0
     tf32: bool = True
+    update: str = "rsl"
+    """``rsl`` (rsl-rl-lib's update), ``sync_free`` (the same without host reads) or ``graph`` (that, replayed as a
+    CUDA graph per minibatch): see :mod:`decap_diff.policies.update`."""
 
 
 @dataclass
@@ -176,6 +183,7 @@ def validate(cfg: Config) -> None:
     for key in ("num_steps_per_env", "num_learning_epochs", "num_mini_batches"):
         at_least(f"train.ppo.{key}", getattr(ppo, key), 1)
     positive("train.ppo.learning_rate", ppo.learning_rate)
+    need(ppo.update in PPO_UPDATES, "train.ppo.update", ppo.update, f"valid: {', '.join(PPO_UPDATES)}")
     at_least("train.learnable.interval", train.learnable.interval, 1)
     at_least("train.learnable.worlds", train.learnable.worlds, 1)
     positive("train.learnable.horizon_s", train.learnable.horizon_s)

@@ -82,6 +82,10 @@ def build_ppo(env, cfg: PPOCfg, seed: int, dist: DistInfo = SINGLE):
         quiet.close()
     if dist.enabled:
         alg.broadcast_parameters()
+    if cfg.update != "rsl":
+        from decap_diff.policies.update import SyncFreeUpdate
+
+        SyncFreeUpdate(alg, graph=cfg.update == "graph")
     return alg
 
 
@@ -89,6 +93,11 @@ def save_checkpoint(path: Path, alg, iteration: int, env, extra: dict | None = N
     """Atomically write a resumable checkpoint (temp file + rename)."""
     from decap_diff.robots.spec import spec_digest
 
+    saved = alg.save()
+    for group in saved.get("optimizer_state_dict", {}).get("param_groups", []):
+        # the sync-free update keeps the rate in a device tensor; checkpoints hold rsl-rl-lib's plain float
+        if isinstance(group.get("lr"), torch.Tensor):
+            group["lr"], group["capturable"] = float(group["lr"]), False
     state = {
         "format": CHECKPOINT_FORMAT,
         "robot": env.spec.name,
@@ -96,7 +105,7 @@ def save_checkpoint(path: Path, alg, iteration: int, env, extra: dict | None = N
         "iteration": iteration,
         "global_step": env.global_step,
         "learning_rate": float(alg.learning_rate),
-        **alg.save(),
+        **saved,
         "schedule": env.schedule.state_dict() if env.schedule is not None else None,
         **(extra or {}),
     }

@@ -24,6 +24,7 @@ from decap_diff.imitation import ImitationData
 from decap_diff.robots import get_spec
 from decap_diff.sim import terms
 from decap_diff.sim.model import FREE_COORDS, FREE_DOFS, SimCfg, build_model, initial_joint_q
+from decap_diff.sim.randomization import RandomizationCfg, uniform
 from decap_diff.terrain import TerrainCfg
 
 log = logging.getLogger(__name__)
@@ -127,6 +128,8 @@ class EnvCfg:
         blowup_speed: A joint speed above this marks a world as blown up (reset, no reward) [rad/s].
         commands: Command sampling.
         terrain: Ground (flat by default).
+        randomization: Domain randomization and observation noise (none by default; ``randomization=decap`` is the
+            authors' Go1 set, ``randomization=robust`` adds observation noise).
     """
 
     robot: str = "go1"
@@ -150,6 +153,7 @@ class EnvCfg:
     blowup_speed: float = 1000.0
     commands: CommandCfg = field(default_factory=CommandCfg)
     terrain: TerrainCfg = field(default_factory=TerrainCfg)
+    randomization: RandomizationCfg = field(default_factory=RandomizationCfg)
 
 
 class LeggedEnv:
@@ -180,6 +184,11 @@ class LeggedEnv:
         terms.check_reward_names(cfg.rewards)
         terms.check_reward_names(cfg.position_rewards)
         terms.check_reward_names(cfg.imitation_rewards)
+        from decap_diff.sim import randomization
+
+        problems = randomization.check(cfg.randomization, cfg.policy_obs)
+        if problems:
+            raise ValueError("; ".join(problems))
         if self.mode is ActionMode.DECAP_TORQUE and (reference is None or schedule is None):
             raise ValueError("action_mode 'decap_torque' needs imitation data and a prior schedule")
         if sim.decimation % 2:
@@ -204,6 +213,7 @@ class LeggedEnv:
         self._build_solver()
         self._build_buffers()
         self._build_reference()
+        self._randomize_startup()
         self._graph = None
         self._reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.torch_device))
         self._update_frame()
@@ -259,7 +269,9 @@ class LeggedEnv:
             kp, kd = spec.per_joint(spec.kp), spec.per_joint(spec.kd)
         else:
             kp, kd = spec.per_joint(spec.prior_kp), spec.per_joint(spec.prior_kd)
-        self._wp_kp, self._wp_kd = wp_array(kp), wp_array(kd)
+        # per world and joint: the gains times the worlds' randomization factors (1 unless randomized)
+        self._wp_kp, self._wp_kd = wp_array(kp, (W, J)), wp_array(kd, (W, J))
+        self._wp_strength = wp_array(np.ones(J), (W, J))
         self._wp_contact = wp.zeros((W, layout.body_count), dtype=float, device=wdev)
         self._wp_reset_mask = wp.zeros(W, dtype=bool, device=wdev)
         self._wp_overflow = wp.zeros(W, dtype=wp.int32, device=wdev)
@@ -273,6 +285,11 @@ class LeggedEnv:
 
         view = wp.to_torch
         self.tau_ff, self.q_target = view(self._wp_tau_ff), view(self._wp_q_target)
+        self.kp, self.kd = view(self._wp_kp), view(self._wp_kd)  # [N·m/rad], [N·m·s/rad], (W, J)
+        self.motor_strength = view(self._wp_strength)  # factor on the applied torque, (W, J)
+        self.effort_limit = view(self._wp_limit)  # [N·m], (J,)
+        self._base_kp, self._base_kd = self.kp[0].clone(), self.kd[0].clone()
+        self._kp_factor, self._kd_factor = torch.ones(W, J, device=dev), torch.ones(W, J, device=dev)
         self.joint_torque, self.joint_torque_pd = view(self._wp_tau), view(self._wp_tau_pd)
         self.pd_weight = view(self._wp_pd_weight)
         self.body_contact = view(self._wp_contact)
@@ -294,7 +311,6 @@ class LeggedEnv:
         self.default_joint_pos = t(spec.per_joint(spec.default_joint_pos))
         self.joint_lower = t([j.lower for j in spec.actuated_joints])
         self.joint_upper = t([j.upper for j in spec.actuated_joints])
-        self.effort_limit = t([j.effort for j in spec.actuated_joints])
         self.initial_q = t(initial_joint_q(spec))
         self.foot_index = torch.as_tensor(layout.foot_bodies, device=dev)
         self.termination_index = torch.as_tensor(layout.bodies(spec.termination_links), device=dev, dtype=torch.long)
@@ -410,6 +426,7 @@ class LeggedEnv:
         self.last_actions.copy_(self.actions)
         self.last_joint_vel.copy_(self.frame.joint_vel)
         self._reset_worlds(self.reset_buf)
+        self._push()
         if self.cfg.commands.resample_s > 0 and self.reference is None:
             period = max(1, int(round(self.cfg.commands.resample_s / self.sim_cfg.control_dt)))
             self._resample_commands((self.episode_length_buf % period == 0) & (self.episode_length_buf > 0))
@@ -462,23 +479,14 @@ class LeggedEnv:
         from decap_diff.sim.kernels import (
             foot_air_time_kernel,
             ground_contact_kernel,
-            joint_torque_kernel,
             overflow_count_kernel,
             overflow_or_kernel,
         )
 
-        W, J, layout = self.num_envs, self.num_actions, self.layout
+        W, layout = self.num_envs, self.layout
         self._wp_overflow.zero_()
         for _ in range(self.sim_cfg.decimation):
-            wp.launch(
-                joint_torque_kernel,
-                dim=(W, J),
-                inputs=[self.state_0.joint_q, self.state_0.joint_qd, self._wp_tau_ff, self._wp_q_target, self._wp_kp,
-                        self._wp_kd, self._wp_pd_weight, self._wp_limit, layout.coord_count, FREE_COORDS,
-                        layout.dof_count, FREE_DOFS],
-                outputs=[self.control.joint_f, self._wp_tau, self._wp_tau_pd],
-                device=self.model.device,
-            )
+            self._launch_torque()
             self.solver.step(self.state_0, self.state_1, self.control, None, self.sim_cfg.dt)
             wp.launch(overflow_or_kernel, dim=W, inputs=[self.solver.mjw_data.overflow], outputs=[self._wp_overflow],
                       device=self.model.device)
@@ -500,6 +508,23 @@ class LeggedEnv:
         wp.launch(overflow_count_kernel, dim=(W, len(self.overflow_names)),
                   inputs=[self._wp_overflow, self._wp_overflow_bits], outputs=[self._wp_overflow_counts],
                   device=self.model.device)
+
+    def _launch_torque(self) -> None:
+        """The torque law of one substep (``kernels.joint_torque_kernel``) into ``control.joint_f``."""
+        import warp as wp
+
+        from decap_diff.sim.kernels import joint_torque_kernel
+
+        layout = self.layout
+        wp.launch(
+            joint_torque_kernel,
+            dim=(self.num_envs, self.num_actions),
+            inputs=[self.state_0.joint_q, self.state_0.joint_qd, self._wp_tau_ff, self._wp_q_target, self._wp_kp,
+                    self._wp_kd, self._wp_pd_weight, self._wp_strength, self._wp_limit, layout.coord_count,
+                    FREE_COORDS, layout.dof_count, FREE_DOFS],
+            outputs=[self.control.joint_f, self._wp_tau, self._wp_tau_pd],
+            device=self.model.device,
+        )
 
     def _simulate(self) -> None:
         import warp as wp
@@ -652,6 +677,7 @@ class LeggedEnv:
         self.solver_warmstart.masked_fill_(m, 0.0)
         self.foot_air_time.masked_fill_(m, 0.0)
         self.last_foot_contact.masked_fill_(m, 1.0)
+        self._randomize_reset(m)
 
         done = mask.float()
         for name, sums in self.episode_sums.items():
@@ -687,12 +713,85 @@ class LeggedEnv:
     def _compute_observations(self) -> None:
         if self.reference is not None:
             self.commands.copy_(self._reference_at(self.ref_commands))
-        self.obs_policy = self._observation(self.cfg.policy_obs)
+        self.obs_policy = self._observation(self.cfg.policy_obs, self.cfg.randomization.obs_noise)
         self.obs_critic = self._observation(self.cfg.critic_obs)
 
-    def _observation(self, names: list[str]) -> torch.Tensor:
-        parts = [terms.OBS_TERMS[name].fn(self.frame) * self._obs_scale[name] for name in names]
+    def _observation(self, names: list[str], noise: dict[str, float] | None = None) -> torch.Tensor:
+        """The terms ``names`` scaled and concatenated; ``noise`` adds U(-n, n) per term (before its scale)."""
+        parts = []
+        for name in names:
+            value = terms.OBS_TERMS[name].fn(self.frame)
+            amplitude = (noise or {}).get(name, 0.0)
+            if amplitude:
+                value = value + uniform(-amplitude, amplitude, value.shape, self.generator, self.torch_device)
+            parts.append(value * self._obs_scale[name])
         return torch.clamp(torch.cat(parts, dim=1), -self.cfg.obs_clip, self.cfg.obs_clip)
+
+    # --- randomization (decap_diff.sim.randomization) -------------------------------------------------------------
+
+    def _randomize_startup(self) -> None:
+        """Per-world friction and added base mass, drawn once (nothing is drawn for an identity range)."""
+        import newton
+        import warp as wp
+
+        r, W, dev, g = self.cfg.randomization, self.num_envs, self.torch_device, self.generator
+        if tuple(r.friction) != (0.0, 0.0):
+            self.friction = uniform(*r.friction, (W,), g, dev)
+            # every geom of a world, the ground's too: MuJoCo takes the larger friction of a contact's two geoms
+            wp.to_torch(self.solver.mjw_model.geom_friction)[:, :, 0] = self.friction[:, None]
+        if tuple(r.added_base_mass) != (0.0, 0.0):
+            self.added_base_mass = uniform(*r.added_base_mass, (W,), g, dev)
+            mass = wp.to_torch(self.model.body_mass).view(W, self.layout.body_count)
+            inv_mass = wp.to_torch(self.model.body_inv_mass).view(W, self.layout.body_count)
+            base = self.layout.base_body
+            mass[:, base] += self.added_base_mass
+            inv_mass[:, base] = 1.0 / mass[:, base]
+            self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
+
+    def _randomize_reset(self, mask: torch.Tensor) -> None:
+        """Motor strength and PD gain factors of the worlds in ``mask`` (W, 1); identity ranges draw nothing."""
+        r, W, J, dev, g = self.cfg.randomization, self.num_envs, self.num_actions, self.torch_device, self.generator
+        if tuple(r.motor_strength) != (1.0, 1.0):
+            self.motor_strength.copy_(torch.where(mask, uniform(*r.motor_strength, (W, J), g, dev),
+                                                  self.motor_strength))
+        if tuple(r.kp_factor) != (1.0, 1.0) or tuple(r.kd_factor) != (1.0, 1.0):
+            self._kp_factor.copy_(torch.where(mask, uniform(*r.kp_factor, (W, J), g, dev), self._kp_factor))
+            self._kd_factor.copy_(torch.where(mask, uniform(*r.kd_factor, (W, J), g, dev), self._kd_factor))
+            torch.mul(self._base_kp, self._kp_factor, out=self.kp)
+            torch.mul(self._base_kd, self._kd_factor, out=self.kd)
+
+    def _push(self) -> None:
+        """Every ``push_interval_s``: set every world's base velocity in x and y to U(-v, v) (legged_gym)."""
+        import newton
+
+        r = self.cfg.randomization
+        if r.push_interval_s <= 0 or r.push_max_vel <= 0:
+            return
+        interval = max(1, int(round(r.push_interval_s / self.sim_cfg.control_dt)))
+        if self.global_step % interval:
+            return
+        v = r.push_max_vel
+        self.joint_qd[:, :2] = uniform(-v, v, (self.num_envs, 2), self.generator, self.torch_device)
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
+
+    def set_pd_gains(self, kp, kd, torque_limits=None) -> None:
+        """Set the PD gains (and torque limits) the substeps use, env joint order, each shape (J,) or (W, J).
+
+        Randomized gain factors, if any, keep multiplying the new gains.
+
+        Args:
+            kp: Stiffness [N·m/rad].
+            kd: Damping [N·m·s/rad].
+            torque_limits: Symmetric torque limits [N·m], shape (J,); ``None`` keeps the spec's effort limits.
+        """
+        def t(values):
+            return torch.as_tensor(np.asarray(values), dtype=torch.float32, device=self.torch_device)
+
+        self._base_kp, self._base_kd = t(kp), t(kd)
+        torch.mul(self._base_kp, self._kp_factor, out=self.kp)
+        torch.mul(self._base_kd, self._kd_factor, out=self.kd)
+        if torque_limits is not None:
+            self.effort_limit.copy_(t(torque_limits))
 
     def set_commands(self, commands: torch.Tensor) -> None:
         """Set every world's command (v_x, v_y [m/s], ω_z [rad/s]), shape (world_count, 3), and refresh the

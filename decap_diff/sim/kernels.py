@@ -14,9 +14,10 @@ def joint_torque_kernel(
     joint_qd: wp.array[float],
     tau_feedforward: wp.array2d[float],
     q_target: wp.array2d[float],
-    kp: wp.array[float],
-    kd: wp.array[float],
+    kp: wp.array2d[float],
+    kd: wp.array2d[float],
     pd_weight: wp.array[float],
+    motor_strength: wp.array2d[float],
     effort_limit: wp.array[float],
     coord_count: int,
     coord_offset: int,
@@ -26,7 +27,7 @@ def joint_torque_kernel(
     tau_applied: wp.array2d[float],
     tau_pd: wp.array2d[float],
 ):
-    """``tau = clamp(tau_ff + w * (kp * (q_target - q) - kd * qd), -limit, limit)`` for every world and joint.
+    """``tau = clamp(k * (tau_ff + w * (kp * (q_target - q) - kd * qd)), -limit, limit)`` for every world and joint.
 
     One law covers every action mode: position (tau_ff = 0, w = 1), torque (w = 0) and DecAP (tau_ff = a·s,
     w = prior weight, q_target = reference). Launched with dim (world_count, joint_count).
@@ -36,9 +37,10 @@ def joint_torque_kernel(
         joint_qd: Joint velocities [rad/s], flat (world_count * dof_count,).
         tau_feedforward: Policy torque held over the substeps [N·m], (world_count, joint_count).
         q_target: PD target angles [rad], (world_count, joint_count).
-        kp: PD stiffness per joint [N·m/rad], (joint_count,).
-        kd: PD damping per joint [N·m·s/rad], (joint_count,).
+        kp: PD stiffness [N·m/rad], (world_count, joint_count).
+        kd: PD damping [N·m·s/rad], (world_count, joint_count).
         pd_weight: Weight of the PD term per joint, (joint_count,).
+        motor_strength: Factor k on the torque (1 unless randomized), (world_count, joint_count).
         effort_limit: Torque limit per joint [N·m], (joint_count,).
         coord_count: Joint coordinates per world.
         coord_offset: Index of the first actuated coordinate within a world (after the free joint).
@@ -51,9 +53,9 @@ def joint_torque_kernel(
     world, j = wp.tid()
     q = joint_q[world * coord_count + coord_offset + j]
     qd = joint_qd[world * dof_count + dof_offset + j]
-    pd = pd_weight[j] * (kp[j] * (q_target[world, j] - q) - kd[j] * qd)
+    pd = pd_weight[j] * (kp[world, j] * (q_target[world, j] - q) - kd[world, j] * qd)
     limit = effort_limit[j]
-    tau = wp.clamp(tau_feedforward[world, j] + pd, -limit, limit)
+    tau = wp.clamp(motor_strength[world, j] * (tau_feedforward[world, j] + pd), -limit, limit)
     joint_f[world * dof_count + dof_offset + j] = tau
     tau_applied[world, j] = tau
     tau_pd[world, j] = pd
