@@ -150,7 +150,7 @@ def update_comparison(env, repeats: int) -> dict:
     from decap_diff.policies.ppo import build_ppo
     from decap_diff.policies.update import SyncFreeUpdate
 
-    base = build_ppo(env, PPOCfg(), seed=0)
+    base = build_ppo(env, PPOCfg(update="rsl"), seed=0)
     obs = env.get_observations()
     with torch.inference_mode():
         for _ in range(base.storage.num_transitions_per_env):
@@ -159,7 +159,8 @@ def update_comparison(env, repeats: int) -> dict:
             base.process_env_step(obs, rewards, dones, extras)
         base.compute_returns(obs)
     out, finals = {}, {}
-    for mode in PPO_UPDATES:
+    modes = [m for m in PPO_UPDATES if m != "auto"]
+    for mode in modes:
         alg = copy.deepcopy(base)
         if mode != "rsl":
             SyncFreeUpdate(alg, graph=mode == "graph")
@@ -174,7 +175,7 @@ def update_comparison(env, repeats: int) -> dict:
         finals[mode] = [p.detach().clone() for p in (*alg.actor.parameters(), *alg.critic.parameters())]
         out[mode] = {"first_update_s": times[0], "update_s": sum(times[1:]) / max(len(times) - 1, 1),
                      "learning_rate": alg.learning_rate}
-    for mode in PPO_UPDATES:
+    for mode in modes:
         out[mode]["max_param_diff"] = max(float((p - q).abs().max()) for p, q in zip(finals[mode], finals["rsl"],
                                                                                     strict=True))
     out["graph_vs_sync_free_max_param_diff"] = max(
@@ -201,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="MuJoCo-Warp solver iterations (default: SimCfg's)")
     parser.add_argument("--ls-iterations", type=_positive_int, default=None,
                         help="MuJoCo-Warp line-search iterations (default: SimCfg's)")
-    parser.add_argument("--update", default="rsl", choices=PPO_UPDATES,
+    parser.add_argument("--update", default="auto", choices=PPO_UPDATES,
                         help="PPO update of train/profile (decap_diff.policies.update)")
     parser.add_argument("--json", default="", help="write the result here")
     args = parser.parse_args(argv)
@@ -265,6 +266,9 @@ def main(argv: list[str] | None = None) -> int:
     counted = max(env.global_step, 1) * env.num_envs
     result["solver_limit_share"] = {name: stats[f"Sim/overflow_{name}"] / counted for name in env.overflow_names}
     result["bench_s"] = time.perf_counter() - t_build
+    from decap_diff.train import git_commit
+
+    result["commit"] = git_commit()
     text = json.dumps(result, indent=2)
     print(text)
     if args.json:

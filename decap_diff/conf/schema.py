@@ -14,8 +14,9 @@ from decap_diff.sim.model import SimCfg
 STAGES = ("position", "collect", "torque", "all")
 
 
-PPO_UPDATES = ("rsl", "sync_free", "graph")
-"""``train.ppo.update``: rsl-rl-lib's update, the same without host reads, or that captured in a CUDA graph."""
+PPO_UPDATES = ("auto", "rsl", "sync_free", "graph")
+"""``train.ppo.update``: rsl-rl-lib's update, the same without host reads, or that captured in a CUDA graph;
+``auto`` is ``graph`` on one CUDA device and ``rsl`` otherwise (see :mod:`decap_diff.policies.update`)."""
 
 
 @dataclass
@@ -39,9 +40,10 @@ class PPOCfg:
     activation: str = "elu"
     init_noise_std: float = 1.0
     tf32: bool = True
-    update: str = "rsl"
-    """``rsl`` (rsl-rl-lib's update), ``sync_free`` (the same without host reads) or ``graph`` (that, replayed as a
-    CUDA graph per minibatch): see :mod:`decap_diff.policies.update`."""
+    update: str = "auto"
+    """``rsl`` (rsl-rl-lib's update), ``sync_free`` (the same without host reads), ``graph`` (that, replayed as a
+    CUDA graph per minibatch) or ``auto`` (``graph`` on one CUDA device, else ``rsl``): see
+    :mod:`decap_diff.policies.update` and ``benchmarks/README.md`` (H100: 0.036 s per update against 0.220 s)."""
 
 
 @dataclass
@@ -53,7 +55,9 @@ class CollectCfg:
         lin_vel_y: Commanded lateral velocities [m/s].
         ang_vel_z: Commanded yaw rates [rad/s].
         steps: Steps per trajectory (T); 0 means one full episode.
-        switch_s: Seconds between command switches within a trajectory; 0 holds one command per trajectory. With
+        switch_s: Seconds between command switches within a trajectory; 0 holds one command per trajectory (the
+            paper's collection). With 5 the Go1 torque policy fell 3/20 on flat ground and 3/20 on level-1 boards in
+            Drake, against 2/5 and 3/5 with 0 (``experiments/results/go1_h100_switch``). With
             switches, segment s of trajectory i follows command (i + s x shift) of the grid, so every trajectory
             moves through several commands and the torque policy sees the transitions in its reference (the
             position policy saw them in training: commands resample every ``env.commands.resample_s``).
@@ -63,7 +67,7 @@ class CollectCfg:
     lin_vel_y: list[float] = field(default_factory=lambda: [-0.25, 0.0, 0.25])
     ang_vel_z: list[float] = field(default_factory=lambda: [-0.5, 0.0, 0.5])
     steps: int = 0
-    switch_s: float = 0.0
+    switch_s: float = 5.0
 
 
 @dataclass

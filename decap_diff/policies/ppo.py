@@ -82,10 +82,13 @@ def build_ppo(env, cfg: PPOCfg, seed: int, dist: DistInfo = SINGLE):
         quiet.close()
     if dist.enabled:
         alg.broadcast_parameters()
-    if cfg.update != "rsl":
+    update = cfg.update
+    if update == "auto":
+        update = "graph" if env.torch_device.type == "cuda" and not dist.enabled else "rsl"
+    if update != "rsl":
         from decap_diff.policies.update import SyncFreeUpdate
 
-        SyncFreeUpdate(alg, graph=cfg.update == "graph")
+        SyncFreeUpdate(alg, graph=update == "graph")
     return alg
 
 

@@ -1,18 +1,21 @@
 """rsl-rl-lib's PPO update without host round trips, optionally replayed as one CUDA graph per minibatch.
 
-rsl-rl-lib's ``PPO.update`` reads the host four times per minibatch: the adaptive learning rate compares the KL
-divergence on the host, and three ``.item()`` calls fetch the losses. Each read drains the GPU queue, so the launch
-of the next minibatch waits for the last kernel of this one; at 4096 worlds the update is launch-bound and these
-waits are most of its time. :class:`SyncFreeUpdate` keeps the same minibatches (the same ``torch.randperm`` draw),
-the same losses and the same learning-rate rule, but holds the rate in a device tensor that Adam reads directly,
-and sums the losses on the device: one host read per update, at its end.
+rsl-rl-lib's ``PPO.update`` reads the host four times per minibatch (the adaptive learning rate compares the KL
+divergence on the host, three ``.item()`` calls fetch the losses) and launches a few hundred small kernels per
+minibatch; at 4096 worlds it is launch-bound. :class:`SyncFreeUpdate` keeps the same minibatches (the same
+``torch.randperm`` draw), the same losses and the same learning-rate rule, but holds the rate in a device tensor
+that Adam reads directly and sums the losses on the device: one host read per update, at its end. That alone is
+not faster (H100: 0.229 s per update against rsl-rl-lib's 0.220 s); it is what makes the update capturable.
 
-On CUDA, ``graph=True`` also captures one minibatch step (forward, losses, backward, gradient clipping, Adam and the
-rate rule) as a CUDA graph over static buffers and replays it for every minibatch: about 200 kernel launches
-become one. The first update runs eagerly (it is the warm-up the capture needs).
+On CUDA, ``graph=True`` captures one minibatch step (forward, losses, backward, gradient clipping, Adam and the
+rate rule) as a CUDA graph over static buffers and replays it for every minibatch: 0.036 s per update on an H100
+(``benchmarks/h100_update_550e331.json``), and a PPO iteration in 0.214 s instead of 0.438 s. The first update runs
+its first minibatches eagerly (the warm-up the capture needs).
 
-Equivalence (``tests/test_update.py``): from the same networks, storage and seed, the sync-free update gives the
-same learning rate as rsl-rl-lib's and parameters within float32 rounding of Adam written with a tensor rate.
+Equivalence: from the same networks, storage and seed, the sync-free update gives rsl-rl-lib's learning rate and
+its parameters within float32 rounding (CPU, ``tests/test_update.py``: at most 3e-6 after one update, where a step
+moves a weight about 3e-3); the graph replays the sync-free step bit-identically (H100, ``bench update``). Unlike
+rsl-rl-lib's update, it draws no unused action sample, so the rollouts after it draw other noise.
 """
 
 from __future__ import annotations
@@ -132,7 +135,9 @@ class SyncFreeUpdate:
     def _step(self, batch: dict) -> None:
         """One minibatch: rsl-rl-lib's losses and rate rule, Adam step; losses added to :attr:`_sums`."""
         alg = self.alg
-        alg.actor(batch["observations"], stochastic_output=True)
+        # rsl-rl-lib calls actor(obs, stochastic_output=True), which also samples an action it never uses; the
+        # distribution alone is set here (a sample inside a CUDA graph capture fails, and costs launches)
+        alg.actor.distribution.update(alg.actor.mlp(alg.actor.get_latent(batch["observations"])))
         log_prob = alg.actor.get_output_log_prob(batch["actions"])
         values = alg.critic(batch["observations"])
         params = alg.actor.output_distribution_params
