@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import tempfile
 import zipfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from decap_diff.atomic import atomic_write
 
 ARRAYS = ("q_ref", "base_height", "ee_pos_body", "foot_height", "cmd_lin_vel", "cmd_ang_vel")
 
@@ -105,11 +105,9 @@ def save_imitation(data: ImitationData, path: str | Path) -> Path:
     """Write ``data`` to ``path`` (.npz) atomically after validating it."""
     path = Path(path)
     data.validate(str(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {name: np.asarray(getattr(data, name), dtype=np.float32) for name in ARRAYS}
-    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz.tmp", delete=False) as tmp:
-        np.savez_compressed(tmp, meta=np.array(json.dumps(data.meta)), **arrays)
-    os.replace(tmp.name, path)
+    with atomic_write(path) as file:
+        np.savez_compressed(file, meta=np.array(json.dumps(data.meta)), **arrays)
     return path
 
 

@@ -111,22 +111,24 @@ def _env_cfg(cfg: Config, mode: str, randomized: bool = True):
     return replace(cfg.env, action_mode=mode, **({} if randomized else {"randomization": RandomizationCfg()}))
 
 
-def _writer(run_dir: Path):
+def _writer(run_dir: Path, stage: str):
+    """TensorBoard writer of one stage: ``tb/<stage>/`` is a run of its own, tagged as rsl_rl tags."""
     from torch.utils.tensorboard import SummaryWriter
 
-    return SummaryWriter(log_dir=str(run_dir / "tb"))
+    return SummaryWriter(log_dir=str(run_dir / "tb" / stage))
 
 
 def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    os.replace(tmp, path)
+    from decap_diff.atomic import atomic_write
+
+    with atomic_write(path) as file:
+        file.write(json.dumps(data, indent=2, default=str).encode())
 
 
 # --- stages ---------------------------------------------------------------------------------------------------------
 
 
-def _ppo_stage(cfg: Config, scale: Scale, run_dir: Path, name: str, env, writer, make_hook=None) -> dict:
+def _ppo_stage(cfg: Config, scale: Scale, run_dir: Path, name: str, env, make_hook=None) -> dict:
     """Build PPO for ``env``, resume it if asked, train, and record the result; ``make_hook(alg)`` gives the
     between-iteration hook."""
     from decap_diff.policies.ppo import build_ppo, load_checkpoint, train_stage
@@ -148,9 +150,15 @@ def _ppo_stage(cfg: Config, scale: Scale, run_dir: Path, name: str, env, writer,
         print(f"[{name}] resuming from iteration {start} ({checkpoint})", flush=True)
     elif cfg.resume:
         print(f"[{name}] resume=true: no checkpoint at {checkpoint}; this stage starts from iteration 0", flush=True)
-    result = train_stage(env, alg, name, scale.iterations, stage_dir, writer, start_iteration=start,
-                         save_interval=scale.save_interval, log_interval=cfg.train.log_interval,
-                         between_iterations=hook, dist=scale.dist, resumed_wall_s=resumed_wall_s)
+    writer = _writer(run_dir, name) if scale.dist.is_main else None
+    try:
+        result = train_stage(env, alg, name, scale.iterations, stage_dir, writer, start_iteration=start,
+                             save_interval=scale.save_interval, log_interval=cfg.train.log_interval,
+                             keep_checkpoints=cfg.train.keep_checkpoints, between_iterations=hook, dist=scale.dist,
+                             resumed_wall_s=resumed_wall_s)
+    finally:
+        if writer is not None:
+            writer.close()
     record = {k: v for k, v in asdict(result).items() if k != "last_stats"}
     record["final_stats"] = result.last_stats
     if scale.dist.is_main:
@@ -307,7 +315,8 @@ def evaluate_without_prior(cfg: Config, scale: Scale, actor, reference, steps: i
 
 
 def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
-    """Write ``policy.pt`` (both networks, deployment gains, prior) and one ONNX file per network."""
+    """Write ``policy.pt`` (both networks, deployment gains, prior) and per network an ONNX, a TorchScript and a
+    ``torch.export`` file (:mod:`decap_diff.policies.export`)."""
     from omegaconf import OmegaConf
 
     from decap_diff.policies.bundle import (
@@ -316,9 +325,9 @@ def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
         ObsTerm,
         PolicyBundle,
         PriorSpec,
-        export_onnx,
         save_bundle,
     )
+    from decap_diff.policies.export import EXPORTS
     from decap_diff.policies.rsl import extract_actor
 
     spec = env.spec
@@ -353,10 +362,11 @@ def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
     for noisy in ("onnxscript", "onnx_ir", "torch.onnx"):  # INFO chatter of the exporter under Hydra's logging
         logging.getLogger(noisy).setLevel(logging.WARNING)
     for name in networks:
-        try:
-            export_onnx(bundle, name, run_dir / f"policy_{name}.onnx")
-        except Exception as exc:  # ONNX is a convenience export; the bundle is the artifact
-            log.warning("ONNX export of %s failed: %s", name, exc)
+        for kind, (export, suffix) in EXPORTS.items():
+            try:
+                export(bundle, name, run_dir / f"policy_{name}{suffix}")
+            except Exception as exc:  # the exports are conveniences; the bundle is the artifact
+                log.warning("%s export of %s failed: %s", kind, name, exc)
     return path
 
 
@@ -414,76 +424,92 @@ def _run_stages(cfg: Config, run_dir: Path, spec, dist, scale: Scale) -> dict:
     if dist.is_main:
         (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg), resolve=True))
     torch.manual_seed(cfg.train.seed + dist.rank)
-    writer = _writer(run_dir) if dist.is_main else None
     stages = ("position", "collect", "torque") if cfg.stage == "all" else (cfg.stage,)
     position_alg = None
-    try:
-        if "position" in stages:
-            done = run_dir / "position" / "result.json"
-            if cfg.resume and done.exists() and "position" in summary["stages"]:
-                print("[position] already finished; skipping", flush=True)
-            else:
-                t0 = time.time()
-                env = LeggedEnv(_env_cfg(cfg, "position"), _sim_cfg(cfg, scale), seed=cfg.train.seed + dist.rank)
-                out = _ppo_stage(cfg, scale, run_dir, "position", env, writer)
-                position_alg = out["alg"]
-                # wall_s: this segment (setup included) plus the training time of the segments before a resume
-                summary["stages"]["position"] = {**out["record"],
-                                                 "wall_s": time.time() - t0 + out["record"]["resumed_wall_s"]}
-                if dist.is_main:
-                    _write_json(summary_path, summary)
-                del env
-        if "collect" in stages:
-            if cfg.resume and (run_dir / "imitation.npz").exists() and "collect" in summary["stages"]:
-                print("[collect] imitation.npz exists; skipping", flush=True)
-            elif dist.is_main:
-                t0 = time.time()
-                data = collect(cfg, scale, run_dir, position_alg.actor if position_alg is not None else None)
-                summary["stages"]["collect"] = {"wall_s": time.time() - t0, "trajectories": data.trajectory_count,
-                                                "steps": data.length, "fell": data.meta["fell"]}
-                _write_json(summary_path, summary)
-            dist.barrier()  # the other ranks wait for rank 0's imitation.npz
-        if "torque" in stages:
+    if "position" in stages:
+        done = run_dir / "position" / "result.json"
+        if cfg.resume and done.exists() and "position" in summary["stages"]:
+            print("[position] already finished; skipping", flush=True)
+        else:
             t0 = time.time()
-            imitation_path = Path(cfg.imitation) if cfg.imitation else run_dir / "imitation.npz"
-            reference = load_reference(imitation_path, spec, cfg.sim.control_dt)
-            schedule = make_schedule(cfg.prior)
-            env = LeggedEnv(_env_cfg(cfg, "decap_torque"), _sim_cfg(cfg, scale), reference=reference,
-                            schedule=schedule, seed=cfg.train.seed + dist.rank)
-            out = _ppo_stage(cfg, scale, run_dir, "torque", env, writer,
-                             make_hook=lambda alg: _schedule_hook(env, alg, cfg, dist))
-            torque_alg = out["alg"]
-            record = {**out["record"], "wall_s": time.time() - t0 + out["record"]["resumed_wall_s"],
-                      "final_prior_weight": env.prior_weight,
-                      "imitation_joint_rmse": out["record"]["final_stats"].get("Imitation/joint_rmse")}
-            if dist.is_main and cfg.train.eval_steps > 0:
-                torque_alg.eval_mode()
-                record["eval_without_prior"] = evaluate_without_prior(cfg, scale, torque_alg.actor, reference,
-                                                                      min(cfg.train.eval_steps, reference.length))
-            if dist.is_main and position_alg is None:
-                position_alg = _position_alg_for_export(cfg, scale, run_dir, env)
-            record["policy"] = str(export(cfg, run_dir, position_alg, torque_alg, env)) if dist.is_main else ""
-            if scale.iterations == 0 and dist.is_main:
-                summary["untrained"] = True
-                log.warning("train.iterations=0: %s holds UNTRAINED networks (random initial weights)",
-                            record["policy"])
-                print(f"WARNING: train.iterations=0: {record['policy']} holds UNTRAINED networks (random initial "
-                      "weights); do not deploy it", flush=True)
-            summary["stages"]["torque"] = record
-            summary["policy"] = record["policy"]
-            summary["imitation"] = str(imitation_path)
-            summary.pop("quality", None)  # a resumed run's cards described the previous policy
-            if dist.is_main and cfg.train.quality:
-                _write_json(summary_path, summary)  # the trained policy's record first: the cards take a while
-                summary["quality"] = quality_cards(Path(record["policy"]), scale.device, cfg.train.seed)
-    finally:
-        if writer is not None:
-            writer.close()
+            env = LeggedEnv(_env_cfg(cfg, "position"), _sim_cfg(cfg, scale), seed=cfg.train.seed + dist.rank)
+            out = _ppo_stage(cfg, scale, run_dir, "position", env)
+            position_alg = out["alg"]
+            # wall_s: this segment (setup included) plus the training time of the segments before a resume
+            summary["stages"]["position"] = {**out["record"],
+                                             "wall_s": time.time() - t0 + out["record"]["resumed_wall_s"]}
+            if dist.is_main:
+                _write_json(summary_path, summary)
+            del env
+    if "collect" in stages:
+        if cfg.resume and (run_dir / "imitation.npz").exists() and "collect" in summary["stages"]:
+            print("[collect] imitation.npz exists; skipping", flush=True)
+        elif dist.is_main:
+            t0 = time.time()
+            data = collect(cfg, scale, run_dir, position_alg.actor if position_alg is not None else None)
+            summary["stages"]["collect"] = {"wall_s": time.time() - t0, "trajectories": data.trajectory_count,
+                                            "steps": data.length, "fell": data.meta["fell"]}
+            _write_json(summary_path, summary)
+        dist.barrier()  # the other ranks wait for rank 0's imitation.npz
+    if "torque" in stages:
+        t0 = time.time()
+        imitation_path = Path(cfg.imitation) if cfg.imitation else run_dir / "imitation.npz"
+        reference = load_reference(imitation_path, spec, cfg.sim.control_dt)
+        schedule = make_schedule(cfg.prior)
+        env = LeggedEnv(_env_cfg(cfg, "decap_torque"), _sim_cfg(cfg, scale), reference=reference,
+                        schedule=schedule, seed=cfg.train.seed + dist.rank)
+        out = _ppo_stage(cfg, scale, run_dir, "torque", env,
+                         make_hook=lambda alg: _schedule_hook(env, alg, cfg, dist))
+        torque_alg = out["alg"]
+        record = {**out["record"], "wall_s": time.time() - t0 + out["record"]["resumed_wall_s"],
+                  "final_prior_weight": env.prior_weight,
+                  "imitation_joint_rmse": out["record"]["final_stats"].get("Imitation/joint_rmse")}
+        if dist.is_main and cfg.train.eval_steps > 0:
+            torque_alg.eval_mode()
+            record["eval_without_prior"] = evaluate_without_prior(cfg, scale, torque_alg.actor, reference,
+                                                                  min(cfg.train.eval_steps, reference.length))
+        if dist.is_main and position_alg is None:
+            position_alg = _position_alg_for_export(cfg, scale, run_dir, env)
+        record["policy"] = str(export(cfg, run_dir, position_alg, torque_alg, env)) if dist.is_main else ""
+        if scale.iterations == 0 and dist.is_main:
+            summary["untrained"] = True
+            log.warning("train.iterations=0: %s holds UNTRAINED networks (random initial weights)",
+                        record["policy"])
+            print(f"WARNING: train.iterations=0: {record['policy']} holds UNTRAINED networks (random initial "
+                  "weights); do not deploy it", flush=True)
+        summary["stages"]["torque"] = record
+        summary["policy"] = record["policy"]
+        summary["imitation"] = str(imitation_path)
+        summary.pop("quality", None)  # a resumed run's cards described the previous policy
+        if dist.is_main and cfg.train.quality:
+            _write_json(summary_path, summary)  # the trained policy's record first: the cards take a while
+            summary["quality"] = quality_cards(Path(record["policy"]), scale.device, cfg.train.seed)
     summary["wall_s_total"] = sum(s.get("wall_s", 0.0) for s in summary["stages"].values())
     if dist.is_main:
         _write_json(summary_path, summary)
         _print_summary(summary)
+        if scale.cpu_sized and "policy" in summary:
+            print(smoke_test_verdict(summary, cfg.train.ppo.num_mini_batches), flush=True)
     return summary
+
+
+def smoke_test_verdict(summary: dict, mini_batches: int) -> str:
+    """What a CPU-sized run shows, and the commands that go further (printed after its summary)."""
+    card = (summary.get("quality") or {}).get("torque") or {}
+    falls = card.get("falls_per_world")
+    walked = card.get("vx_mps")
+    measured = (f" (torque policy in the quality card: {falls:.2f} falls per world, {walked:.2f} m/s for "
+                f"{card.get('cmd_vx_mps', 0):.2f})" if falls is not None and walked is not None else "")
+    policy, batch = summary["policy"], summary.get("effective_batch", 0)
+    return (
+        f"smoke test: a CPU-sized run checks the pipeline end to end; it does not train a walking policy{measured}.\n"
+        f"  Why: a PPO iteration here holds {batch} samples; its {mini_batches} minibatches of {batch // mini_batches} "
+        "move the policy past twice the desired KL\n  at almost every step, which drives the adaptive learning rate "
+        "to its 1e-5 floor (at 16 worlds: within the first update).\n"
+        "  For a walking policy run the same command on a CUDA GPU (4096 worlds x 1000 iterations per stage).\n"
+        f"  Next: python -m decap_diff.play {policy}    # Newton rollout, rerun recording\n"
+        f"        python verify/drake_rollout.py {policy}    # Drake sim-to-sim report"
+    )
 
 
 def quality_cards(policy: Path, device: str, seed: int = 0) -> dict:

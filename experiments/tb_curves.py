@@ -20,11 +20,14 @@ def read_scalars(run_dir: Path) -> dict[str, dict[int, dict[str, float]]]:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     out: dict[str, dict[int, dict[str, float]]] = defaultdict(lambda: defaultdict(dict))
-    for path in sorted(glob.glob(str(run_dir / "tb" / "events.*"))):
+    # tb/<stage>/events.* (one run per stage), or the older tb/events.* with the stage as the tags' first part
+    files = [(Path(p).parent.name, p) for p in sorted(glob.glob(str(run_dir / "tb" / "*" / "events.*")))]
+    files += [(None, p) for p in sorted(glob.glob(str(run_dir / "tb" / "events.*")))]
+    for folder_stage, path in files:
         acc = EventAccumulator(path, size_guidance={"scalars": 0})
         acc.Reload()
         for tag in acc.Tags()["scalars"]:
-            stage, name = tag.split("/", 1)
+            stage, name = (folder_stage, tag) if folder_stage else tag.split("/", 1)
             for event in acc.Scalars(tag):
                 out[stage][event.step][name] = event.value
     return out

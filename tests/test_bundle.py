@@ -24,10 +24,10 @@ from decap_diff.policies.bundle import (
     PolicyBundle,
     PriorSpec,
     build_observation,
-    export_onnx,
     load_bundle,
     save_bundle,
 )
+from decap_diff.policies.export import export_onnx
 from decap_diff.policies.networks import build_actor
 from decap_diff.policies.rsl import extract_actor
 
@@ -175,6 +175,30 @@ def test_onnx_matches_torch(saved: tuple[Path, MLPModel], tmp_path: Path) -> Non
         (out,) = session.run(["actions"], {"obs": obs.numpy()})
         with torch.no_grad():
             assert np.abs(out - actor(obs).numpy()).max() <= 1e-5
+
+
+def test_torchscript_and_program_exports_match_the_bundle(saved: tuple[Path, MLPModel], tmp_path: Path) -> None:
+    """legged_gym-style TorchScript and torch.export programs: same actions as the bundle, metadata inside."""
+    import json
+
+    from decap_diff.policies.export import export_program, export_torchscript
+
+    bundle = load_bundle(saved[0])
+    actor = bundle.actor("torque")
+    script_path = export_torchscript(bundle, "torque", tmp_path / "policy_torque.jit.pt")
+    program_path = export_program(bundle, "torque", tmp_path / "policy_torque.pt2")
+    extra = {"metadata.json": ""}
+    scripted = torch.jit.load(str(script_path), _extra_files=extra)
+    assert json.loads(extra["metadata.json"])["robot"] == "go1"
+    program = torch.export.load(str(program_path)).module()
+    for batch in (1, 7):  # the program's batch axis is dynamic
+        obs = 3.0 + _obs(batch, batch)
+        with torch.no_grad():
+            expected = actor(obs)
+            assert torch.allclose(scripted(obs), expected, atol=1e-6)
+            assert torch.allclose(program(obs), expected, atol=1e-6)
+    with pytest.raises(Exception):  # noqa: B017 - torch.load of a bundle is not TorchScript: the names say which is which
+        torch.jit.load(str(saved[0]))
 
 
 @pytest.mark.parametrize(

@@ -218,11 +218,13 @@ def resumed_launch(first_launch) -> dict:
 
 def test_only_rank_0_writes_the_run_directory(first_launch):
     files = first_launch["files"]
-    assert len([f for f in files if f.startswith("tb/events.out.tfevents.")]) == 1, files
+    for stage in ("position", "torque"):  # one TensorBoard file per stage, rank 0's
+        assert len([f for f in files if f.startswith(f"tb/{stage}/events.out.tfevents.")]) == 1, files
+    exports = [f"policy_{net}{suffix}" for net in ("position", "torque") for suffix in (".jit.pt", ".onnx", ".pt2")]
     assert [f for f in files if not f.startswith("tb/")] == sorted([
         ".hydra/config.yaml", ".hydra/hydra.yaml", ".hydra/overrides.yaml", ".lock", "config.yaml", "imitation.npz",
-        "policy.pt", "policy_position.onnx", "policy_torque.onnx", "position/checkpoint.pt", "position/result.json",
-        "summary.json", "torque/checkpoint.pt", "torque/result.json", "train.log"])
+        "policy.pt", *exports, "position/checkpoint.pt", "position/model_2.pt", "position/result.json",
+        "summary.json", "torque/checkpoint.pt", "torque/model_2.pt", "torque/result.json", "train.log"])
     stdout = first_launch["result"].stdout
     for line in ("[position] it 2/2", "[torque] it 2/2", "[collect] 45 trajectories", "[eval] prior removed"):
         assert stdout.count(line) == 1, line  # progress from rank 0 only; rank 0 alone collects and evaluates
@@ -252,9 +254,9 @@ def test_resume_loads_the_same_checkpoint_on_every_rank(first_launch, resumed_la
     assert record["iterations"] == 3 and record["params_in_sync"] is True
     assert record["param_digests"] == [resumed_launch["checkpoint"]] * WORLD_SIZE
     assert resumed_launch["checkpoint"] != first_launch["checkpoints"]["torque"]  # it did train on
-    # One more TensorBoard file (rank 0's second process), nothing else new.
+    # One more TensorBoard file (rank 0's second process) and the new checkpoint's history entry, nothing else new.
     new = sorted(set(resumed_launch["files"]) - set(first_launch["files"]))
-    assert len(new) == 1 and new[0].startswith("tb/events.out.tfevents."), new
+    assert len(new) == 2 and new[0].startswith("tb/torque/events.out.tfevents.") and new[1] == "torque/model_3.pt", new
 
 
 if __name__ == "__main__":  # a rank of the ``ranks`` fixture

@@ -479,3 +479,27 @@ def test_solver_limits_are_counted_not_printed(capfd):
     out, err = capfd.readouterr()
     assert stats["Sim/overflow_ls_iterations"] > 0
     assert "linesearch" not in out + err
+
+
+# --- logged diagnostics --------------------------------------------------------------------------------------------
+
+
+def test_termination_causes_and_velocity_error_are_logged(torque_env):
+    from decap_diff.sim.env import TERMINATIONS
+
+    env = torque_env
+    _reset_all(env)
+    env.step(torch.zeros(env.num_envs, env.num_actions))  # from the standing spawn nothing ends in one step
+    f = env.frame  # no world reset, so the frame after the step is the one the step measured
+    xy = torch.linalg.vector_norm(f.commands[:, :2] - f.base_lin_vel_b[:, :2], dim=1).mean()
+    yaw = (f.commands[:, 2] - f.base_ang_vel_b[:, 2]).abs().mean()
+    stats = env.pop_episode_stats()
+    assert stats["Metrics/error_vel_xy"] == pytest.approx(float(xy), rel=1e-5) and float(xy) > 0
+    assert stats["Metrics/error_vel_yaw"] == pytest.approx(float(yaw), rel=1e-5)
+    assert all(stats[f"Episode_Termination/{name}"] == 0 for name in TERMINATIONS)
+    env.episode_length_buf.fill_(env.max_episode_length - 1)  # the next step ends every episode by time-out
+    env.step(torch.zeros(env.num_envs, env.num_actions))
+    stats = env.pop_episode_stats()
+    assert stats["Episode_Termination/time_out"] == env.num_envs
+    assert stats["Episode_Termination/contact"] == stats["Episode_Termination/tilt"] == 0
+    _reset_all(env)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from decap_diff.policies.ppo import EpisodeWindow
+from decap_diff.atomic import atomic_write
+from decap_diff.policies.ppo import EpisodeWindow, keep_history
 
 
 def test_no_episode_no_mean():
@@ -32,3 +33,16 @@ def test_only_the_last_window_of_episodes_counts():
     reward, length = window.means()
     assert reward == pytest.approx(107.9) and length == pytest.approx((2 * 40 + 98 * 1000) / 100)
     assert len(window._entries) == 2
+
+
+def test_checkpoint_history_keeps_the_newest(tmp_path):
+    """model_<it>.pt are links to each saved checkpoint.pt; the oldest go once more than `keep` exist."""
+    for iteration in (10, 20, 30, 40):
+        with atomic_write(tmp_path / "checkpoint.pt") as file:  # as save_checkpoint writes: a new file each time
+            file.write(str(iteration).encode())
+        keep_history(tmp_path, iteration, keep=2)
+    names = sorted(p.name for p in tmp_path.glob("model_*.pt"))
+    assert names == ["model_30.pt", "model_40.pt"]
+    assert (tmp_path / "model_30.pt").read_bytes() == b"30"  # the link kept the content of its own save
+    keep_history(tmp_path, 50, keep=0)
+    assert not (tmp_path / "model_50.pt").exists()

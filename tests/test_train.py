@@ -63,7 +63,7 @@ def test_run_directory_holds_every_artifact(run_dir):
     for name in ("policy.pt", "policy_torque.onnx", "policy_position.onnx", "imitation.npz", "summary.json",
                  "config.yaml", "position/checkpoint.pt", "torque/checkpoint.pt"):
         assert (run_dir / name).is_file(), name
-    assert list((run_dir / "tb").glob("events.out.tfevents.*"))
+    assert list((run_dir / "tb" / "torque").glob("events.out.tfevents.*"))
 
 
 def test_summary_has_the_documented_keys(summary, run_dir):
@@ -102,15 +102,22 @@ def test_config_yaml_is_the_resolved_config(run_dir):
 def test_tensorboard_logs_rewards_prior_and_fps(run_dir):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    events = EventAccumulator(str(run_dir / "tb"))
-    events.Reload()
-    tags = set(events.Tags()["scalars"])
-    for tag in ("position/Episode_Reward/track_lin_vel_xy_exp", "position/Perf/total_fps",
-                "torque/Episode_Reward/imitation_joint_pos_exp", "torque/Prior/weight",
-                "torque/Prior/share_of_torque", "torque/Perf/total_fps", "torque/Policy/mean_std",
-                "torque/Loss/learning_rate", "torque/Perf/collection_time", "torque/Perf/learning_time"):
-        assert tag in tags, tag  # rsl_rl's names under the stage's
-    assert len(events.Scalars("torque/Prior/weight")) == 2  # every iteration
+    runs = {}
+    for stage in ("position", "torque"):  # one TensorBoard run per stage, rsl_rl's tag names
+        runs[stage] = EventAccumulator(str(run_dir / "tb" / stage))
+        runs[stage].Reload()
+    expected = {
+        "position": ("Episode_Reward/track_lin_vel_xy_exp", "Perf/total_fps", "Episode_Termination/time_out",
+                     "Metrics/error_vel_xy"),
+        "torque": ("Episode_Reward/imitation_joint_pos_exp", "Prior/weight", "Prior/share_of_torque",
+                   "Perf/total_fps", "Policy/mean_std", "Loss/learning_rate", "Perf/collection_time",
+                   "Perf/learning_time", "Metrics/error_vel_yaw", "Episode_Termination/contact"),
+    }
+    for stage, tags in expected.items():
+        present = set(runs[stage].Tags()["scalars"])
+        for tag in tags:
+            assert tag in present, (stage, tag)
+    assert len(runs["torque"].Scalars("Prior/weight")) == 2  # every iteration
 
 
 def test_imitation_data_loads(run_dir, go1_spec):

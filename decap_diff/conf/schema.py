@@ -96,6 +96,8 @@ class TrainCfg:
         seed: Seed of networks, sampling and the environment.
         save_interval: Iterations between checkpoints; -1 picks the machine's default (50 on CUDA, 10 on a CPU,
             so that a CPU-sized run has checkpoints to resume from before its end).
+        keep_checkpoints: Checkpoint history per stage: the newest ``model_<iteration>.pt`` kept beside
+            ``checkpoint.pt`` (0: none, -1: all).
         log_interval: Iterations between progress lines.
         eval_steps: Steps of the prior-free evaluation rollout after the torque stage (0 skips it).
         quality: After the torque stage, the gait quality cards of the exported bundle's position and torque
@@ -107,6 +109,7 @@ class TrainCfg:
     iterations: int = -1
     seed: int = 0
     save_interval: int = -1
+    keep_checkpoints: int = 5
     log_interval: int = 10
     eval_steps: int = 500
     quality: bool = True
@@ -178,6 +181,7 @@ def validate(cfg: Config) -> None:
     at_least("train.iterations", train.iterations, 0, auto=True)
     at_least("train.save_interval", train.save_interval, 1, auto=True)
     at_least("train.log_interval", train.log_interval, 1)
+    need(train.keep_checkpoints >= -1, "train.keep_checkpoints", train.keep_checkpoints, "must be >= 0, or -1 (all)")
     at_least("train.eval_steps", train.eval_steps, 0)
     at_least("train.collect.steps", train.collect.steps, 0)
     need(train.collect.switch_s >= 0, "train.collect.switch_s", train.collect.switch_s, "must be >= 0 (0: no switch)")

@@ -5,8 +5,9 @@ dicts, lists, tuples, str, int, float, bool, None and tensors, so loading a down
 :func:`load_bundle` validates all of it and names what is wrong; :func:`save_bundle` runs the same validation
 before writing, so an invalid bundle is never written.
 
-This module imports only torch, numpy and the standard library (plus onnx/onnxruntime inside
-:func:`export_onnx`): the Drake verification loads bundles without Warp, Newton or rsl_rl.
+This module imports only torch, numpy and the standard library: the Drake verification loads bundles without Warp,
+Newton or rsl_rl. Exports of the networks (ONNX, TorchScript, ``torch.export``) live in
+:mod:`decap_diff.policies.export`.
 
 Saved layout (``FORMAT``, ``VERSION`` 1), see :meth:`PolicyBundle.to_dict`::
 
@@ -43,7 +44,6 @@ from __future__ import annotations
 import math
 import os
 import pickle
-import tempfile
 import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -54,8 +54,8 @@ from typing import Any, NoReturn
 
 import numpy as np
 import torch
-from torch import nn
 
+from decap_diff.atomic import atomic_write
 from decap_diff.policies.networks import Actor, build_actor, check_arch
 
 FORMAT = "decap_diff.policy_bundle"
@@ -326,17 +326,8 @@ def save_bundle(bundle: PolicyBundle, path: str | os.PathLike[str]) -> Path:
     raw = bundle.to_dict()
     _check_plain_data(raw, str(path), "")
     PolicyBundle.from_dict(raw, source=str(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as file:
-            torch.save(raw, file)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
+    with atomic_write(path) as file:
+        torch.save(raw, file)
     return path
 
 
@@ -386,95 +377,6 @@ def load_bundle(path: str | os.PathLike[str], robot: str | None = None) -> Polic
     except (RuntimeError, EOFError, KeyError, ValueError, zipfile.BadZipFile, OSError) as err:
         raise BundleError(f"{source}: unreadable torch archive ({type(err).__name__}: {str(err)[:200]})") from err
     return PolicyBundle.from_dict(raw, source=source, robot=robot)
-
-
-def export_onnx(bundle: PolicyBundle, name: str, path: str | os.PathLike[str], opset: int = 18) -> Path:
-    """Export network ``name`` as ONNX: input ``"obs"`` (batch, obs_dim), output ``"actions"`` (batch, joint_count).
-
-    Uses the ``torch.export``-based exporter (the TorchScript one is deprecated); the batch axis is dynamic. The
-    model's metadata carries the robot, joint names, observation layout and action type and scale (JSON strings).
-    The exported model is checked against the torch actor with onnxruntime before it replaces ``path``.
-
-    Args:
-        bundle: The bundle.
-        name: Network name (``"torque"`` or ``"position"``).
-        path: Destination ``.onnx`` file (self-contained, no external data).
-        opset: ONNX opset (>= 18: the exporter's native opsets, no version conversion).
-
-    Returns:
-        The destination path.
-
-    Raises:
-        ValueError: For an unknown network name or an opset below 18.
-        RuntimeError: If onnxruntime's output differs from the torch actor's by more than 1e-4.
-    """
-    import json
-
-    import onnx
-
-    if opset < 18:
-        raise ValueError(f"opset is {opset}, expected >= 18")
-    spec = bundle.network(name)
-    actor = bundle.actor(name)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    example = torch.zeros(2, bundle.obs_dim)  # batch 2: a batch of 1 would be specialised by torch.export
-    program = torch.onnx.export(
-        actor,
-        (example,),
-        dynamo=True,
-        input_names=["obs"],
-        output_names=["actions"],
-        dynamic_shapes={"obs": {0: torch.export.Dim("batch")}},
-        opset_version=opset,
-        external_data=False,
-        verbose=False,
-    )
-    model = program.model_proto
-    metadata = {
-        "format": FORMAT,
-        "format_version": str(VERSION),
-        "network": name,
-        "robot": bundle.robot,
-        "joint_names": json.dumps(list(bundle.joint_names)),
-        "default_joint_pos": json.dumps([float(v) for v in bundle.default_joint_pos]),
-        "obs_layout": json.dumps([_as_term(term).to_dict() for term in bundle.obs_layout]),
-        "obs_clip": repr(float(bundle.obs_clip)),
-        "action_clip": repr(float(bundle.action_clip)),
-        "action_type": str(spec.action_type),
-        "action_scale": json.dumps(_plain_scale(spec.action_scale)),
-        "control_dt": repr(float(bundle.control_dt)),
-        "git_commit": bundle.git_commit or "",
-    }
-    onnx.helper.set_model_props(model, metadata)
-    onnx.checker.check_model(model)
-    _check_onnx_matches(model.SerializeToString(), actor, bundle.obs_dim)
-
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as file:
-            file.write(model.SerializeToString())
-        os.replace(tmp_name, path)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def _check_onnx_matches(model_bytes: bytes, actor: nn.Module, obs_dim: int, atol: float = 1e-4) -> None:
-    """Compare onnxruntime with the torch actor on random observations (batches of 1 and 5)."""
-    import onnxruntime
-
-    session = onnxruntime.InferenceSession(model_bytes, providers=["CPUExecutionProvider"])
-    generator = torch.Generator().manual_seed(0)
-    for batch in (1, 5):
-        obs = torch.randn(batch, obs_dim, generator=generator)
-        (onnx_out,) = session.run(["actions"], {"obs": obs.numpy()})
-        with torch.no_grad():
-            torch_out = actor(obs).numpy()
-        error = float(np.max(np.abs(onnx_out - torch_out)))
-        if not error <= atol:
-            raise RuntimeError(f"ONNX export differs from the torch actor by {error:.3g} (batch {batch}), max {atol}")
 
 
 def build_observation(

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from decap_diff.atomic import atomic_write
 from decap_diff.conf.schema import PPOCfg
 from decap_diff.distributed import SINGLE, DistInfo, state_digest
 
@@ -112,9 +113,8 @@ def save_checkpoint(path: Path, alg, iteration: int, env, extra: dict | None = N
         "schedule": env.schedule.state_dict() if env.schedule is not None else None,
         **(extra or {}),
     }
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    with atomic_write(path) as file:
+        torch.save(state, file)
 
 
 def load_checkpoint(path: Path, spec=None) -> dict:
@@ -197,6 +197,24 @@ class EpisodeWindow:
         return (reward / total, length / total) if total > 0 else (None, None)
 
 
+def keep_history(out_dir: Path, iteration: int, keep: int) -> None:
+    """Link ``checkpoint.pt`` as ``model_<iteration>.pt`` and delete all but the newest ``keep`` of those."""
+    if keep == 0:
+        return
+    latest, named = out_dir / "checkpoint.pt", out_dir / f"model_{iteration}.pt"
+    named.unlink(missing_ok=True)
+    try:
+        os.link(latest, named)  # checkpoint.pt is replaced (not rewritten) by the next save: the link keeps this one
+    except OSError:  # a file system without hard links
+        import shutil
+
+        shutil.copy2(latest, named)
+    if keep > 0:
+        history = sorted(out_dir.glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
+        for old in history[:-keep]:
+            old.unlink(missing_ok=True)
+
+
 def _format_eta(seconds: float) -> str:
     if not math.isfinite(seconds):
         return "?"
@@ -206,7 +224,7 @@ def _format_eta(seconds: float) -> str:
 
 
 def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, start_iteration: int = 0,
-                save_interval: int = 50, log_interval: int = 10,
+                save_interval: int = 50, log_interval: int = 10, keep_checkpoints: int = 5,
                 between_iterations: Callable[[int, dict], dict] | None = None, dist: DistInfo = SINGLE,
                 resumed_wall_s: float = 0.0) -> StageResult:
     """Run PPO for ``iterations`` iterations, logging to ``writer`` and checkpointing into ``out_dir``.
@@ -216,11 +234,13 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
         alg: rsl-rl-lib PPO built for ``env``.
         name: Stage name for logs (``position``, ``torque``).
         iterations: Total iterations of the stage (including those before ``start_iteration``).
-        out_dir: Stage directory: ``checkpoint.pt`` (latest) is written there.
-        writer: A TensorBoard ``SummaryWriter`` (or None).
+        out_dir: Stage directory: ``checkpoint.pt`` (latest, what ``resume`` reads) and the history
+            ``model_<iteration>.pt`` (rsl_rl's names; hard links to the same files, no second write) are kept there.
+        writer: The stage's TensorBoard ``SummaryWriter`` (or None); tags carry no stage prefix.
         start_iteration: First iteration to run (resume).
         save_interval: Iterations between checkpoints.
         log_interval: Iterations between progress lines.
+        keep_checkpoints: ``model_<iteration>.pt`` files kept (the newest); 0 keeps none, -1 all.
         between_iterations: Called after each update with (iteration, stats); returns extra scalars to log
             (schedule feedback hooks live there).
         dist: This process's place in a torchrun job: the statistics are the job's (reduced over the ranks), the
@@ -237,6 +257,7 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
     episodes = EpisodeWindow()
     stats: dict = {}
     fps_sum, fps_count = 0.0, 0
+    warm_start = None  # end of this segment's first iteration: the ETA leaves out its compile and capture time
     for it in range(start_iteration, iterations):
         t0 = time.time()
         with torch.inference_mode():
@@ -258,29 +279,33 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
             episodes.add(episode_reward, stats["Episode/length"], stats["Episode/finished"])
         mean_reward, mean_length = episodes.means()
         if writer is not None:
-            # rsl_rl's tags (Train/, Policy/, Perf/, Loss/) under the stage's name; Episode_Reward/<term> are the
-            # per-iteration means over the episodes that ended in it, as Isaac Lab logs them
+            # rsl_rl's tags (Train/, Policy/, Perf/, Loss/), the writer being the stage's own run (tb/<stage>/);
+            # Episode_Reward/<term> are the per-iteration means over the episodes that ended in it, and
+            # Episode_Termination/<cause> the episodes that ended so, as Isaac Lab logs them
             for key, value in stats.items():
-                writer.add_scalar(f"{name}/{key}", value, it)
+                writer.add_scalar(key, value, it)
             for key, value in losses.items():
-                writer.add_scalar(f"{name}/Loss/{key}", value, it)
-            writer.add_scalar(f"{name}/Loss/learning_rate", alg.learning_rate, it)
-            writer.add_scalar(f"{name}/Perf/total_fps", fps, it)
-            writer.add_scalar(f"{name}/Perf/collection_time", t1 - t0, it)
-            writer.add_scalar(f"{name}/Perf/learning_time", t2 - t1, it)
-            writer.add_scalar(f"{name}/Policy/mean_std", float(alg.actor.output_std.detach().mean()), it)
+                writer.add_scalar(f"Loss/{key}", value, it)
+            writer.add_scalar("Loss/learning_rate", alg.learning_rate, it)
+            writer.add_scalar("Perf/total_fps", fps, it)
+            writer.add_scalar("Perf/collection_time", t1 - t0, it)
+            writer.add_scalar("Perf/learning_time", t2 - t1, it)
+            writer.add_scalar("Policy/mean_std", float(alg.actor.output_std.detach().mean()), it)
             if mean_reward is not None:
-                writer.add_scalar(f"{name}/Train/mean_reward", mean_reward, it)
-                writer.add_scalar(f"{name}/Train/mean_episode_length", mean_length, it)
+                writer.add_scalar("Train/mean_reward", mean_reward, it)
+                writer.add_scalar("Train/mean_episode_length", mean_length, it)
         done = it + 1
         if not dist.is_main:
             continue
         if done % save_interval == 0 or done == iterations:
             save_checkpoint(out_dir / "checkpoint.pt", alg, done, env,
                             {"stage_wall_s": resumed_wall_s + time.time() - stage_start})
+            keep_history(out_dir, done, keep_checkpoints)
+        if warm_start is None:
+            warm_start = time.time()
         if done % log_interval == 0 or done == iterations or it == start_iteration:
-            elapsed = time.time() - stage_start
-            eta = elapsed / (done - start_iteration) * (iterations - done)
+            warm = done - start_iteration - 1  # iterations timed after the first
+            eta = (time.time() - warm_start) / warm * (iterations - done) if warm > 0 else math.nan
             extra = f" | w {stats['Prior/weight']:.3f}" if "Prior/weight" in stats else ""
             if "Imitation/joint_rmse" in stats:
                 extra += f" | q rmse {stats['Imitation/joint_rmse']:.3f}"

@@ -30,6 +30,11 @@ from decap_diff.terrain import TerrainCfg
 log = logging.getLogger(__name__)
 
 
+TERMINATIONS = ("contact", "tilt", "nonfinite", "time_out")
+"""Causes of an episode's end, logged per PPO iteration as ``Episode_Termination/<cause>`` (worlds that ended so):
+a termination link touching the ground, roll or pitch past ``max_tilt``, a blown-up state, the time limit."""
+
+
 class ActionMode(enum.Enum):
     """How a policy action a becomes joint torque (applied at every physics substep)."""
 
@@ -360,6 +365,9 @@ class LeggedEnv:
         self._policy_abs = torch.zeros((), device=dev)
         self._tracking_sq = torch.zeros((), device=dev)
         self._tracking_steps = 0
+        self._termination_counts = torch.zeros(len(TERMINATIONS), dtype=torch.long, device=dev)
+        self._velocity_error = torch.zeros(2, device=dev)  # sums over steps of the world-mean |error| (xy, yaw)
+        self._metric_steps = 0
 
     def _shaping_targets(self) -> terms.ShapingTargets:
         """The shaping terms' targets for this robot: config values, the spec's nominal height, soft limits."""
@@ -638,6 +646,8 @@ class LeggedEnv:
         self.nonfinite_count += nonfinite.sum()
         self.time_out_buf = self.episode_length_buf >= self.max_episode_length
         self.reset_buf = contact | tilted | nonfinite | self.time_out_buf
+        # per cause (TERMINATIONS order); a world ending for two causes at once counts under both
+        self._termination_counts += torch.stack([contact, tilted, nonfinite, self.time_out_buf]).sum(dim=1)
 
     def _compute_rewards(self) -> None:
         self.rew_buf.zero_()
@@ -652,6 +662,11 @@ class LeggedEnv:
         """Prior share of torque and joint tracking error, summed on the device for per-iteration logging."""
         self._prior_abs += self.joint_torque_pd.abs().mean()
         self._policy_abs += self.tau_ff.abs().mean()
+        f = self.frame
+        self._velocity_error += torch.stack([
+            torch.linalg.vector_norm(f.commands[:, :2] - f.base_lin_vel_b[:, :2], dim=1).mean(),
+            (f.commands[:, 2] - f.base_ang_vel_b[:, 2]).abs().mean()])
+        self._metric_steps += 1
         if self.reference is not None:
             self._tracking_sq += torch.mean((self.frame.joint_pos - self.frame.ref_joint_pos) ** 2)
             self._tracking_steps += 1
@@ -827,13 +842,19 @@ class LeggedEnv:
             stats[f"Sim/overflow_{name}"] = self.overflow_counts[index]  # cumulative world-steps, like nonfinite_resets
         if self._tracking_steps:
             stats["Imitation/joint_rmse"] = torch.sqrt(self._tracking_sq / self._tracking_steps)
+        for index, name in enumerate(TERMINATIONS):
+            stats[f"Episode_Termination/{name}"] = self._termination_counts[index]
+        if self._metric_steps:
+            stats["Metrics/error_vel_xy"] = self._velocity_error[0] / self._metric_steps
+            stats["Metrics/error_vel_yaw"] = self._velocity_error[1] / self._metric_steps
         values = torch.stack([torch.as_tensor(v, dtype=torch.float32, device=self.torch_device)
                               for v in stats.values()]).cpu().tolist()
         for v in self._finished.values():
             v.zero_()
-        for v in (self._finished_count, self._finished_length, self._prior_abs, self._policy_abs, self._tracking_sq):
+        for v in (self._finished_count, self._finished_length, self._prior_abs, self._policy_abs, self._tracking_sq,
+                  self._termination_counts, self._velocity_error):
             v.zero_()
-        self._tracking_steps = 0
+        self._tracking_steps = self._metric_steps = 0
         out = dict(zip(stats, values, strict=True))
         if not self._overflow_warned and any(out[f"Sim/overflow_{n}"] > 0 for n in self.overflow_names):
             self._overflow_warned = True
