@@ -50,7 +50,7 @@ class ScheduleUpdater:
         with torch.inference_mode():
             action = actor(env.get_observations())[worlds]
             tau = torch.clamp(action, -env.cfg.action_clip, env.cfg.action_clip) * env.cfg.torque_action_scale
-            q_ref = env._reference_at(env.ref_q)[worlds]
+            q_ref = env.reference_at(env.ref_q)[worlds]
             joint_q, joint_qd = env.joint_q[worlds], env.joint_qd[worlds]
         weight = schedule.weight(env.global_step)
         weights = weight.detach().cpu().numpy() if isinstance(weight, torch.Tensor) else np.array([weight])

@@ -248,8 +248,6 @@ class DeployEnv(LeggedEnv):
         seed: Seed of the env's random draws.
     """
 
-    _hold_resets = False
-
     def __init__(self, cfg, sim, assisted: bool = False, seed: int = 0) -> None:
         super().__init__(cfg, sim, seed=seed)
         if assisted and self.cfg.action_mode != "torque":
@@ -257,7 +255,7 @@ class DeployEnv(LeggedEnv):
         self.assisted = assisted
         self.assist_target = self.default_joint_pos.expand(self.num_envs, -1).clone()
         """Joint targets q* of the assisted PD [rad], shape (world_count, joint_count), env joint order."""
-        self._hold_resets = True
+        self.auto_reset = False  # a world's rollout ends at its fall (decided by the player), as in Drake
 
     def _apply_action(self) -> None:
         super()._apply_action()
@@ -265,10 +263,6 @@ class DeployEnv(LeggedEnv):
             self.q_target.copy_(self.assist_target)
             self.pd_weight.fill_(1.0)
 
-    def _reset_worlds(self, mask: torch.Tensor) -> None:
-        # After construction a world's rollout ends at its fall (decided by the player), as in Drake: no resets.
-        if not self._hold_resets:
-            super()._reset_worlds(mask)
 
 
 def _sim_cfg(bundle: PolicyBundle, worlds: int, device: str, graph: bool = True):

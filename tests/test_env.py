@@ -155,7 +155,7 @@ def test_decap_prior_recomputed_every_substep_policy_torque_held(decap_env, go1_
     tau_ff = env.tau_ff.clone()
     torch.testing.assert_close(tau_ff, env.actions * env.cfg.torque_action_scale)
     torch.testing.assert_close(env.pd_weight, torch.ones(J))  # ConstantSchedule(1.0)
-    torch.testing.assert_close(env.q_target, env._reference_at(env.ref_q))
+    torch.testing.assert_close(env.q_target, env.reference_at(env.ref_q))
 
     prior = Prior(go1_spec.per_joint(go1_spec.prior_kp), go1_spec.per_joint(go1_spec.prior_kd))
     first_state = env.state_0

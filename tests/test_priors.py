@@ -481,3 +481,39 @@ def test_schedule_cfg_is_a_structured_config() -> None:
     cfg = omegaconf.OmegaConf.merge(cfg, omegaconf.OmegaConf.from_dotlist(["name=adaptive", "deadline_step=4800"]))
     schedule = make_schedule(cfg)
     assert isinstance(schedule, AdaptiveSchedule) and schedule.deadline_step == 4800
+
+
+def test_torque_law_torch_and_numpy_match_the_warp_kernel():
+    """The one torque law: the Warp function the env and the differentiable rollout launch, and its torch/NumPy form."""
+    import numpy as np
+    import warp as wp
+
+    from decap_diff.priors.prior import applied_torque
+    from decap_diff.sim.kernels import applied_torque as wp_applied_torque
+    from decap_diff.sim.kernels import pd_torque
+
+    @wp.kernel
+    def law(tau_ff: wp.array[float], q_t: wp.array[float], q: wp.array[float], qd: wp.array[float],
+            kp: wp.array[float], kd: wp.array[float], w: wp.array[float], k: wp.array[float], lim: wp.array[float],
+            out: wp.array[float]):
+        i = wp.tid()
+        out[i] = wp_applied_torque(tau_ff[i], pd_torque(q_t[i], q[i], qd[i], kp[i], kd[i]), w[i], k[i], lim[i])
+
+    rng = np.random.default_rng(0)
+    n = 64
+    args = {"tau_ff": rng.uniform(-30, 30, n), "q_t": rng.uniform(-1, 1, n), "q": rng.uniform(-1, 1, n),
+            "qd": rng.uniform(-20, 20, n), "kp": rng.uniform(0, 40, n), "kd": rng.uniform(0, 2, n),
+            "w": rng.uniform(0, 1, n), "k": rng.uniform(0.8, 1.2, n), "lim": rng.uniform(10, 35, n)}
+    arrays = {name: wp.array(v.astype(np.float32), dtype=float, device="cpu") for name, v in args.items()}
+    out = wp.zeros(n, dtype=float, device="cpu")
+    wp.launch(law, dim=n, inputs=list(arrays.values()), outputs=[out], device="cpu")
+    a = {name: v.astype(np.float32) for name, v in args.items()}
+    pd = a["kp"] * (a["q_t"] - a["q"]) - a["kd"] * a["qd"]
+    expected = applied_torque(a["tau_ff"], pd, a["w"], a["lim"], a["k"])
+    np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-4)
+    assert np.any(np.abs(expected) == a["lim"])  # some inputs hit the clamp, so both branches are compared
+    t = {name: torch.as_tensor(v) for name, v in a.items()}
+    prior = Prior(t["kp"], t["kd"])  # per-joint gains of 64 "joints"
+    torch_out = applied_torque(t["tau_ff"], prior.torque(t["q_t"][None], t["q"][None], t["qd"][None])[0], t["w"],
+                               t["lim"], t["k"])
+    np.testing.assert_allclose(torch_out.numpy(), out.numpy(), rtol=1e-5, atol=1e-4)

@@ -6,7 +6,29 @@ from collections.abc import Sequence
 
 import torch
 
-__all__ = ["Prior"]
+__all__ = ["Prior", "applied_torque"]
+
+
+def applied_torque(tau_feedforward, pd, weight, limit, strength=1.0):
+    """The library's torque law ``clamp(k * (tau_ff + w * pd), -limit, limit)`` [N·m] for torch tensors or NumPy.
+
+    The same law as the Warp function ``decap_diff.sim.kernels.applied_torque`` that training and the
+    differentiable rollout run (``tests/test_priors.py`` checks the two agree); arguments broadcast.
+
+    Args:
+        tau_feedforward: The policy's torque a·s [N·m].
+        pd: The PD torque ``Kp (q* - q) - Kd q̇`` [N·m] (:meth:`Prior.torque`).
+        weight: The PD term's weight w (DecAP's w(t)).
+        limit: Symmetric torque limits [N·m].
+        strength: Motor strength factor k (1 unless randomized).
+    """
+    raw = strength * (tau_feedforward + weight * pd)
+    if isinstance(raw, torch.Tensor):
+        limit = torch.as_tensor(limit, dtype=raw.dtype, device=raw.device)
+        return torch.clamp(raw, -limit, limit)
+    import numpy as np
+
+    return np.clip(raw, -np.asarray(limit), np.asarray(limit))
 
 
 def _as_gain(
@@ -28,7 +50,7 @@ class Prior:
     Decaying Action Priors for Accelerated Imitation Learning of Torque-Based Legged Locomotion Policies",
     IROS 2024). The torque stage applies ``tau = clip(tau_policy + w(t) * tau_prior, -tau_max, tau_max)`` with a
     decaying weight ``w(t)`` from a :class:`~decap_diff.priors.schedules.Schedule`; this class computes only
-    ``tau_prior``. Weighting and clamping happen once, in the env step.
+    ``tau_prior``; :func:`applied_torque` weights and clamps it (in training, its Warp twin in the substep kernel).
 
     The prior is evaluated at every physics substep inside a CUDA-graph-captured step, so :meth:`torque` is
     pure tensor arithmetic: no host data, no synchronisation, no Python branching on tensor values, and with

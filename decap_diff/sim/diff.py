@@ -60,6 +60,7 @@ import numpy as np
 import warp as wp
 
 from decap_diff.robots.spec import RobotSpec
+from decap_diff.sim.kernels import applied_torque, pd_torque
 from decap_diff.sim.model import FREE_COORDS, FREE_DOFS, SimCfg, build_model, initial_joint_q
 
 log = logging.getLogger(__name__)
@@ -215,9 +216,9 @@ def decap_torque_kernel(
     w, j = wp.tid()
     q = joint_q[q_index[w, j]]
     qd = joint_qd[qd_index[w, j]]
-    prior = kp[j] * (q_ref[segment, w, j] - q) - kd[j] * qd
-    tau = tau_policy[segment, w, j] + tau_offset[j] + weight[joint_group[j]] * prior
-    joint_f[qd_index[w, j]] = wp.clamp(tau, -tau_limit[j], tau_limit[j])
+    prior = pd_torque(q_ref[segment, w, j], q, qd, kp[j], kd[j])
+    tau_ff = tau_policy[segment, w, j] + tau_offset[j]
+    joint_f[qd_index[w, j]] = applied_torque(tau_ff, prior, weight[joint_group[j]], 1.0, tau_limit[j])
 
 
 @wp.kernel

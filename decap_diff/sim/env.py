@@ -215,6 +215,9 @@ class LeggedEnv:
         self.num_actions = self.spec.dof_count
         self.max_episode_length = int(round(cfg.episode_length_s / sim.control_dt))
         self.global_step = 0
+        self.auto_reset = True
+        """Reset worlds whose episode ended at every step (training); a deployment rollout turns it off and decides
+        itself when a rollout ends."""
         self._build_solver()
         self._build_buffers()
         self._build_reference()
@@ -433,7 +436,8 @@ class LeggedEnv:
         self._accumulate_diagnostics()
         self.last_actions.copy_(self.actions)
         self.last_joint_vel.copy_(self.frame.joint_vel)
-        self._reset_worlds(self.reset_buf)
+        if self.auto_reset:
+            self._reset_worlds(self.reset_buf)
         self._push()
         if self.cfg.commands.resample_s > 0 and self.reference is None:
             period = max(1, int(round(self.cfg.commands.resample_s / self.sim_cfg.control_dt)))
@@ -455,7 +459,7 @@ class LeggedEnv:
             return
         torch.mul(a, self.cfg.torque_action_scale, out=self.tau_ff)
         if self.mode is ActionMode.DECAP_TORQUE:
-            self.q_target.copy_(self._reference_at(self.ref_q))
+            self.q_target.copy_(self.reference_at(self.ref_q))
             self._write_prior_weight()
         else:
             self.pd_weight.zero_()
@@ -557,7 +561,7 @@ class LeggedEnv:
         return [s.joint_q, s.joint_qd, s.body_q, s.body_qd, self.solver.mjw_data.qacc_warmstart, self._wp_air_time,
                 self._wp_last_contact, self._wp_overflow_counts]
 
-    def _reference_at(self, table: torch.Tensor, lag: int = 0) -> torch.Tensor:
+    def reference_at(self, table: torch.Tensor, lag: int = 0) -> torch.Tensor:
         """Each world's entry of a (N, T, ...) reference table at its episode step minus ``lag`` (clamped).
 
         Entry k of the imitation data is the state the position policy reached after its (k+1)-th step. Before a
@@ -628,10 +632,10 @@ class LeggedEnv:
             shaping=self.shaping_targets,
         )
         if self.reference is not None:
-            self.frame.ref_joint_pos = self._reference_at(self.ref_q, lag=1)
-            self.frame.ref_base_height = self._reference_at(self.ref_base_height, lag=1)
-            self.frame.ref_foot_pos_b = self._reference_at(self.ref_foot_pos_b, lag=1)
-            self.frame.ref_foot_height = self._reference_at(self.ref_foot_height, lag=1)
+            self.frame.ref_joint_pos = self.reference_at(self.ref_q, lag=1)
+            self.frame.ref_base_height = self.reference_at(self.ref_base_height, lag=1)
+            self.frame.ref_foot_pos_b = self.reference_at(self.ref_foot_pos_b, lag=1)
+            self.frame.ref_foot_height = self.reference_at(self.ref_foot_height, lag=1)
 
     def _check_terminations(self) -> None:
         f = self.frame
@@ -718,7 +722,7 @@ class LeggedEnv:
 
     def _resample_commands(self, mask: torch.Tensor) -> None:
         if self.reference is not None:
-            self.commands.copy_(self._reference_at(self.ref_commands))
+            self.commands.copy_(self.reference_at(self.ref_commands))
             return
         W, g = self.num_envs, self.generator
         lo, hi = self._command_low, self._command_high
@@ -727,7 +731,7 @@ class LeggedEnv:
 
     def _compute_observations(self) -> None:
         if self.reference is not None:
-            self.commands.copy_(self._reference_at(self.ref_commands))
+            self.commands.copy_(self.reference_at(self.ref_commands))
         self.obs_policy = self._observation(self.cfg.policy_obs, self.cfg.randomization.obs_noise)
         self.obs_critic = self._observation(self.cfg.critic_obs)
 

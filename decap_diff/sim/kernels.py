@@ -8,6 +8,24 @@ from __future__ import annotations
 import warp as wp
 
 
+@wp.func
+def pd_torque(q_target: float, q: float, qd: float, kp: float, kd: float) -> float:
+    """The prior's PD torque ``kp * (q_target - q) - kd * qd`` [N·m] (unweighted)."""
+    return kp * (q_target - q) - kd * qd
+
+
+@wp.func
+def applied_torque(tau_feedforward: float, pd: float, weight: float, strength: float, limit: float) -> float:
+    """The library's one torque law: ``clamp(k * (tau_ff + w * pd), -limit, limit)`` [N·m].
+
+    ``tau_ff`` is the policy's torque (a·s; 0 for position actions), ``pd`` the PD torque of :func:`pd_torque`, ``w``
+    its weight (DecAP's w(t); 1 for position actions, 0 for plain torque), ``k`` the motor strength (1 unless
+    randomized). Used by :func:`joint_torque_kernel` (training) and by the differentiable rollout
+    (``sim/diff.py``); :func:`decap_diff.priors.prior.applied_torque` is the same law for NumPy and torch.
+    """
+    return wp.clamp(strength * (tau_feedforward + weight * pd), -limit, limit)
+
+
 @wp.kernel
 def joint_torque_kernel(
     joint_q: wp.array[float],
@@ -53,12 +71,11 @@ def joint_torque_kernel(
     world, j = wp.tid()
     q = joint_q[world * coord_count + coord_offset + j]
     qd = joint_qd[world * dof_count + dof_offset + j]
-    pd = pd_weight[j] * (kp[world, j] * (q_target[world, j] - q) - kd[world, j] * qd)
-    limit = effort_limit[j]
-    tau = wp.clamp(motor_strength[world, j] * (tau_feedforward[world, j] + pd), -limit, limit)
+    pd = pd_torque(q_target[world, j], q, qd, kp[world, j], kd[world, j])
+    tau = applied_torque(tau_feedforward[world, j], pd, pd_weight[j], motor_strength[world, j], effort_limit[j])
     joint_f[world * dof_count + dof_offset + j] = tau
     tau_applied[world, j] = tau
-    tau_pd[world, j] = pd
+    tau_pd[world, j] = pd_weight[j] * pd
 
 
 @wp.kernel
