@@ -140,8 +140,74 @@ def fall_reason(finite: bool, touching_links: Iterable[str], roll: float, pitch:
     return None
 
 
+OUTCOMES = ("ok", "fell", "collapsed", "stalled", "policy_nonfinite")
+"""What became of a rollout, one per rollout (first that applies, in this order of precedence: ``policy_nonfinite``,
+``fell``, ``collapsed``, ``stalled``, else ``ok``):
+
+- ``policy_nonfinite``: the network's output was NaN or inf;
+- ``fell``: a termination-link contact, a tilt past the limit, a base on the ground, a diverged state;
+- ``collapsed``: the base below :data:`COLLAPSE_FRACTION` of the robot's nominal height for more than
+  :data:`COLLAPSE_S` in a row (a crouch that does not fall, e.g. a network fed joints in the wrong order);
+- ``stalled``: the base travelled under :data:`STALL_FRACTION` of the distance the commands asked for (a robot
+  standing stuck, e.g. on its flat spawn patch or at a board's edge); not judged when the commands ask for less than
+  :data:`STALL_MIN_COMMANDED_M`.
+"""
+
+COLLAPSE_FRACTION = 0.65
+"""Share of the nominal base height under which the base counts as collapsed (Go1: 0.65 x 0.28 = 0.18 m)."""
+COLLAPSE_S = 0.5
+"""Time the base must stay under the collapse height to count [s]."""
+STALL_FRACTION = 0.25
+"""Share of the commanded travel under which a rollout stalled."""
+STALL_MIN_COMMANDED_M = 0.2
+"""Commanded travel [m] under which no stall is judged (standing or turning on the spot)."""
+TRAVEL_WINDOW_S = 0.5
+"""Travel and commanded travel are summed over windows of this length, so the base's sway within a step is not
+counted as travel."""
+
+
+def rollout_outcome(samples: RolloutSamples, fall_reason: str | None, nominal_height: float | None) -> dict[str, Any]:
+    """The rollout's :data:`OUTCOMES` entry and the figures behind it.
+
+    Returns:
+        ``outcome``, ``travel`` [m] (base path length over :data:`TRAVEL_WINDOW_S` windows), ``commanded_travel``
+        [m] (the commanded planar speed integrated over the same windows), ``collapsed_s`` [s] (longest run under
+        the collapse height; None without a nominal height).
+    """
+    time = np.asarray(samples.time, dtype=float)
+    n = len(time)
+    travel = commanded = 0.0
+    collapsed_s = None
+    if n >= 2:
+        dt = float(np.median(np.diff(time)))
+        stride = max(1, int(round(TRAVEL_WINDOW_S / dt)))
+        position = np.asarray(samples.position, dtype=float)[:, :2]
+        points = np.concatenate([position[::stride], position[-1:]])
+        travel = float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+        command = np.asarray(samples.command, dtype=float)
+        commanded = float(np.sum(np.linalg.norm(command[1:, :2], axis=1)) * dt)
+        if nominal_height is not None:
+            low = np.asarray(samples.height, dtype=float) < COLLAPSE_FRACTION * nominal_height
+            longest = run = 0
+            for flag in low:
+                run = run + 1 if flag else 0
+                longest = max(longest, run)
+            collapsed_s = longest * dt
+    if fall_reason == "policy_nonfinite":
+        outcome = "policy_nonfinite"
+    elif fall_reason is not None:
+        outcome = "fell"
+    elif collapsed_s is not None and collapsed_s > COLLAPSE_S:
+        outcome = "collapsed"
+    elif commanded >= STALL_MIN_COMMANDED_M and travel < STALL_FRACTION * commanded:
+        outcome = "stalled"
+    else:
+        outcome = "ok"
+    return {"outcome": outcome, "travel": travel, "commanded_travel": commanded, "collapsed_s": collapsed_s}
+
+
 def rollout_metrics(samples: RolloutSamples, torque_limits: np.ndarray, feet: Sequence[str], fall_reason: str | None,
-                    fall_time: float | None, duration: float) -> dict[str, Any]:
+                    fall_time: float | None, duration: float, nominal_height: float | None = None) -> dict[str, Any]:
     """Metrics of one rollout from its samples (all up to the fall, if any).
 
     Args:
@@ -151,6 +217,8 @@ def rollout_metrics(samples: RolloutSamples, torque_limits: np.ndarray, feet: Se
         fall_reason: Why it fell (:func:`fall_reason`), or ``None``.
         fall_time: When it fell [s], or ``None``.
         duration: Planned rollout length [s].
+        nominal_height: The robot's nominal base height [m] (``robots.spec.nominal_base_height``), for the
+            ``collapsed`` outcome; None skips that test.
 
     Returns:
         ``fell``, ``fall_reason`` (``contact:<link>``, ``attitude``, ``height``, ``diverged``, ``policy_nonfinite``
@@ -160,12 +228,13 @@ def rollout_metrics(samples: RolloutSamples, torque_limits: np.ndarray, feet: Se
         ``yaw_rate_error_rms`` [rad/s], ``torque_abs_mean``/``torque_rms``/``torque_max`` [N·m] over joints and
         time, ``torque_limit_fraction`` (share of samples with any joint at its limit), ``power_mean`` [W]
         (Σ_j |τ_j q̇_j|), ``foot_contact_fraction`` {foot: share}, ``distance`` [m] (base xy travel from the
-        start), ``base_height_mean`` and ``base_height_min`` [m] above the ground, ``samples``.
+        start), ``base_height_mean`` and ``base_height_min`` [m] above the ground, ``samples``, and
+        :func:`rollout_outcome`'s ``outcome``, ``travel``, ``commanded_travel``, ``collapsed_s``.
     """
     n = len(samples.time)
     if n == 0:
         return {"fell": fall_reason is not None, "fall_reason": fall_reason, "fall_time": fall_time,
-                "survival_time": 0.0, "samples": 0}
+                "survival_time": 0.0, "samples": 0, **rollout_outcome(samples, fall_reason, nominal_height)}
     rpy = np.asarray(samples.rpy, dtype=float)
     lin_vel = np.asarray(samples.lin_vel, dtype=float)
     ang_vel = np.asarray(samples.ang_vel, dtype=float)
@@ -200,6 +269,7 @@ def rollout_metrics(samples: RolloutSamples, torque_limits: np.ndarray, feet: Se
         "base_height_mean": float(np.mean(np.asarray(samples.height, dtype=float))),
         "base_height_min": float(np.min(np.asarray(samples.height, dtype=float))),
         "samples": n,
+        **rollout_outcome(samples, fall_reason, nominal_height),
     }
 
 
@@ -216,7 +286,8 @@ def aggregate(records: Sequence[Any]) -> list[dict[str, Any]]:
 
     Returns:
         One row per group: ``controller``, ``level``, ``rollouts``, ``falls``, ``fall_rate``, ``fall_reasons``
-        {reason: count}, ``<metric>_mean`` / ``_max`` / ``_min`` for :data:`AGGREGATE_FIELDS` and
+        {reason: count}, ``outcomes`` {outcome: count} over :data:`OUTCOMES` (records without one are not counted),
+        ``<metric>_mean`` / ``_max`` / ``_min`` for :data:`AGGREGATE_FIELDS` and
         ``foot_contact_fraction_mean`` {foot: share}.
     """
     groups: dict[tuple[str, int], list[Mapping[str, Any]]] = {}
@@ -231,8 +302,9 @@ def aggregate(records: Sequence[Any]) -> list[dict[str, Any]]:
             if m["fell"]:
                 reason = str(m["fall_reason"]).split(":")[0]
                 reasons[reason] = reasons.get(reason, 0) + 1
+        outcomes = {name: sum(m.get("outcome") == name for m in metrics) for name in OUTCOMES}
         row: dict[str, Any] = {"controller": controller, "level": level, "rollouts": len(metrics), "falls": falls,
-                               "fall_rate": falls / len(metrics), "fall_reasons": reasons}
+                               "fall_rate": falls / len(metrics), "fall_reasons": reasons, "outcomes": outcomes}
         for name, (how, _) in AGGREGATE_FIELDS.items():
             values = [m[name] for m in metrics if m.get(name) is not None]
             if not values:

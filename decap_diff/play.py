@@ -63,7 +63,7 @@ from decap_diff.metrics import (
 )
 from decap_diff.policies.bundle import BundleError, PolicyBundle, load_bundle
 from decap_diff.robots import get_spec
-from decap_diff.robots.spec import RobotSpec
+from decap_diff.robots.spec import RobotSpec, nominal_base_height
 from decap_diff.sim.env import LeggedEnv
 
 log = logging.getLogger(__name__)
@@ -484,7 +484,8 @@ def run_controller(bundle: PolicyBundle, controller: str, cfg: PlayCfg, recorder
             height=arrays["height"][:n, w],
             position=arrays["position"][:n, w],
         )
-        metrics = rollout_metrics(samples, limits, spec.feet, reasons[w], fall_times[w], cfg.duration)
+        metrics = rollout_metrics(samples, limits, spec.feet, reasons[w], fall_times[w], cfg.duration,
+                                  nominal_base_height(spec))
         records.append({"simulator": "newton", "controller": controller, "level": 0, "seed": int(seed),
                         "metrics": metrics, "terrain": terrain,
                         "commands": [asdict(segment) for segment in schedules[w]],
@@ -744,13 +745,14 @@ def summary_table(report: Mapping[str, Any]) -> str:
         return "-" if value is None else f"{value:.{digits}f}"
 
     lines = [f"{'controller':<10} {'falls':>7} {'survived[s]':>11} {'v err[m/s]':>10} {'w err[rad/s]':>12} "
-             f"{'roll RMS':>8} {'pitch RMS':>9} {'|tau|[Nm]':>9} {'max tau':>7}"]
+             f"{'roll RMS':>8} {'pitch RMS':>9} {'|tau|[Nm]':>9} {'max tau':>7}  outcomes"]
     for row in report["aggregates"]:
+        outcomes = ", ".join(f"{n} {name}" for name, n in (row.get("outcomes") or {}).items() if n)
         lines.append(f"{row['controller']:<10} {row['falls']:>3}/{row['rollouts']:<3} "
                      f"{fmt(row['survival_time_mean'], 2):>11} {fmt(row['lin_vel_error_rms_mean']):>10} "
                      f"{fmt(row['yaw_rate_error_rms_mean']):>12} {fmt(row['roll_rms_mean']):>8} "
                      f"{fmt(row['pitch_rms_mean']):>9} {fmt(row['torque_abs_mean_mean'], 2):>9} "
-                     f"{fmt(row['torque_max_max'], 1):>7}")
+                     f"{fmt(row['torque_max_max'], 1):>7}  {outcomes}")
     return "\n".join(lines)
 
 

@@ -29,7 +29,7 @@ TORQUE_SCALE, POSITION_SCALE = 8.0, 0.25
 METRIC_KEYS = {"fell", "fall_reason", "fall_time", "survival_time", "roll_rms", "roll_max", "pitch_rms", "pitch_max",
                "lin_vel_error_rms", "yaw_rate_error_rms", "torque_abs_mean", "torque_rms", "torque_max",
                "torque_limit_fraction", "power_mean", "foot_contact_fraction", "distance", "base_height_mean",
-               "base_height_min", "samples"}
+               "base_height_min", "samples", "outcome", "travel", "commanded_travel", "collapsed_s"}
 
 
 def _quiet_warp() -> None:

@@ -120,13 +120,13 @@ def markdown(report: Mapping[str, Any]) -> str:
         + "; a fall is a termination-link contact, |roll| or "
         f"|pitch| > {settings['max_tilt']} rad, or base height < {settings['min_base_height']:.3f} m",
         "",
-        "| controller | level | falls | survived [s] | v err [m/s] | ω err [rad/s] | roll RMS [rad] | "
+        "| controller | level | falls | outcomes | survived [s] | v err [m/s] | ω err [rad/s] | roll RMS [rad] | "
         "pitch RMS [rad] | base height mean / min [m] | mean abs τ [N·m] | max τ [N·m] | at limit | power [W] |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for row in report["aggregates"]:
         lines.append(
-            f"| {row['controller']} | {row['level']} | {row['falls']}/{row['rollouts']} | "
+            f"| {row['controller']} | {row['level']} | {row['falls']}/{row['rollouts']} | {_outcomes(row)} | "
             f"{_fmt(row['survival_time_mean'], 2)} | {_fmt(row['lin_vel_error_rms_mean'])} | "
             f"{_fmt(row['yaw_rate_error_rms_mean'])} | {_fmt(row['roll_rms_mean'])} | {_fmt(row['pitch_rms_mean'])} | "
             f"{_fmt(row.get('base_height_mean_mean'))} / {_fmt(row.get('base_height_min_min'))} | "
@@ -140,6 +140,8 @@ def markdown(report: Mapping[str, Any]) -> str:
             for r in falls)]
     lines += [
         "",
+        "Outcomes (decap_diff.metrics.OUTCOMES): `fell`; `collapsed`, the base under 0.65 x the nominal height for "
+        "over 0.5 s; `stalled`, under 25 % of the commanded travel; else `ok`. "
         f"Errors are RMS over time in the base frame (until a fall), averaged over seeds; max columns are the max "
         f"over seeds. Cost: {_fmt(perf.get('sim_cpu_s_per_10s'), 2)} s CPU per 10 s simulated (simulation loop), "
         f"plant build {_fmt(perf.get('build_cpu_s_mean'), 3)} s CPU; {perf['rollouts']} rollouts in "
@@ -153,31 +155,46 @@ def markdown(report: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _outcomes(row: Mapping[str, Any]) -> str:
+    """``"4 ok, 1 stalled"``: the non-zero outcome counts of an aggregate row ("–" for reports without them)."""
+    counts = row.get("outcomes") or {}
+    return ", ".join(f"{n} {name}" for name, n in counts.items() if n) or "–"
+
+
 def plot_fall_rate(report: Mapping[str, Any], path: Path) -> None:
-    """Fall rate against roughness level, one line per controller."""
+    """Fall rate, and the share of rollouts that are not ``ok`` (fell, collapsed, stalled), against roughness level,
+    one line per controller."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5, 3.5), dpi=120)
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5), dpi=120, sharey=True)
     controllers = list(dict.fromkeys(row["controller"] for row in report["aggregates"]))
     styles = [("o", "-"), ("s", "--"), ("^", ":"), ("D", "-.")]
-    for k, controller in enumerate(controllers):
-        rows = sorted((r for r in report["aggregates"] if r["controller"] == controller), key=lambda r: r["level"])
-        marker, line = styles[k % len(styles)]
-        # A small sideways offset keeps equal fall rates of different controllers visible.
-        offset = 0.04 * (k - 0.5 * (len(controllers) - 1))
-        ax.plot([r["level"] + offset for r in rows], [r["fall_rate"] for r in rows], marker=marker, linestyle=line,
-                label=controller)
-    ax.set_xlabel("roughness level")
-    ax.set_ylabel("fall rate")
-    ax.set_ylim(-0.05, 1.05)
-    levels = sorted({r["level"] for r in report["aggregates"]})
-    ax.set_xticks(levels)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_title(f"Drake fall rate ({report['settings']['terrain_kind']} terrain)")
+
+    def not_ok(row):
+        counts = row.get("outcomes")
+        return 1.0 - counts["ok"] / row["rollouts"] if counts else row["fall_rate"]
+
+    for ax, value, label in ((axes[0], lambda r: r["fall_rate"], "fall rate"),
+                             (axes[1], not_ok, "share not ok (fell, collapsed, stalled)")):
+        for k, controller in enumerate(controllers):
+            rows = sorted((r for r in report["aggregates"] if r["controller"] == controller),
+                          key=lambda r: r["level"])
+            marker, line = styles[k % len(styles)]
+            # A small sideways offset keeps equal rates of different controllers visible.
+            offset = 0.04 * (k - 0.5 * (len(controllers) - 1))
+            ax.plot([r["level"] + offset for r in rows], [value(r) for r in rows], marker=marker, linestyle=line,
+                    label=controller)
+        ax.set_xlabel("roughness level")
+        ax.set_title(label, fontsize=9)
+        ax.set_xticks(sorted({r["level"] for r in report["aggregates"]}))
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("share of rollouts")
+    axes[0].set_ylim(-0.05, 1.05)
+    axes[0].legend()
+    fig.suptitle(f"Drake ({report['settings']['terrain_kind']} terrain)")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

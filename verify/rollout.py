@@ -44,7 +44,7 @@ from decap_diff.metrics import RolloutSamples as _Samples
 from decap_diff.metrics import collapse_height, rollout_metrics
 from decap_diff.metrics import fall_reason as _shared_fall_reason
 from decap_diff.robots import get_spec
-from decap_diff.robots.spec import RobotSpec
+from decap_diff.robots.spec import RobotSpec, nominal_base_height
 from decap_diff.terrain import Terrain, TerrainCfg, generate
 from verify.controllers import Controller, ControllerKind
 from verify.policy import DeployPolicy, PolicyError, PolicySource, joint_permutation, load_policy
@@ -430,7 +430,8 @@ def run_rollout(policy: DeployPolicy, controller: ControllerKind | str, level: i
         recorder.finish()
     cpu_end, wall_end = time.process_time(), time.perf_counter()
 
-    metrics = rollout_metrics(samples, built.torque_limits, spec.feet, fall_reason, fall_time, cfg.duration)
+    metrics = rollout_metrics(samples, built.torque_limits, spec.feet, fall_reason, fall_time, cfg.duration,
+                              nominal_base_height(spec))
     timing = {"cpu_s": cpu_end - cpu_start, "build_cpu_s": cpu_built - cpu_start, "sim_cpu_s": cpu_end - cpu_built,
               "wall_s": wall_end - wall_start, "control_steps": len(samples.time),
               "physics_steps": len(samples.time) * round(decimation),
