@@ -2,9 +2,13 @@
 
 Every few PPO iterations the :class:`ScheduleUpdater` samples a few worlds of the training environment (their
 joint state, their reference q̂ at their episode step, and the current torque policy's action, held over the
-horizon), rolls them out through ``decap_diff.sim.diff`` (Featherstone under ``wp.Tape``, dt 0.5 ms, 50-100 ms),
-and hands dL/dw, the gradient of the joint-tracking error with respect to the prior weight, to
+horizon), rolls them out through ``decap_diff.sim.diff`` (Featherstone under ``wp.Tape``, dt 0.5 ms, at most
+:data:`MAX_HORIZON_S`) at the current weight and once more without the prior, and hands
+``dL^/dw = (dL/dw) / L(0)``, the gradient of the tracking error relative to the prior-free one, to
 :meth:`LearnableSchedule.update_from_gradient`. ``priors`` never imports ``sim``: the gradient crosses here.
+
+Limits: the policy's action and the reference are held over the horizon (no closed loop), and the twin is not
+calibrated to the training simulator (Featherstone vs MuJoCo-Warp).
 """
 
 from __future__ import annotations
@@ -15,6 +19,13 @@ import numpy as np
 import torch
 
 from decap_diff.conf.schema import LearnableUpdateCfg
+
+MAX_HORIZON_S = 0.2
+"""Longest differentiable horizon [s]: past it the tape's gradients of contact-rich standing drift from finite
+differences (30-45 % at 0.5 s, ``python -m decap_diff.sim.diff --check``)."""
+
+SNR_WINDOW = 10
+"""Updates over which the gradient's signal-to-noise ratio |mean| / std is logged (``Learnable/grad_snr_g<g>``)."""
 
 
 class ScheduleUpdater:
@@ -29,6 +40,10 @@ class ScheduleUpdater:
     def __init__(self, env, cfg: LearnableUpdateCfg, seed: int = 0) -> None:
         from decap_diff.sim.diff import DiffCfg, DiffRollout
 
+        if not 0 < cfg.horizon_s <= MAX_HORIZON_S:
+            raise ValueError(f"train.learnable.horizon_s={cfg.horizon_s}: must lie in (0, {MAX_HORIZON_S}] s (longer "
+                             "differentiable rollouts through contact give gradients that finite differences do not "
+                             "confirm)")
         self.env = env
         self.cfg = cfg
         group_count = env.schedule.group_count
@@ -41,6 +56,7 @@ class ScheduleUpdater:
             joint_group=env.joint_groups(group_count) if group_count > 1 else None,
         )
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
+        self._history: list[np.ndarray] = []  # the last SNR_WINDOW relative gradients
 
     def update(self, actor, schedule) -> dict[str, float]:
         """One schedule update from the current policy; returns scalars for TensorBoard."""
@@ -55,9 +71,16 @@ class ScheduleUpdater:
         weight = schedule.weight(env.global_step)
         weights = weight.detach().cpu().numpy() if isinstance(weight, torch.Tensor) else np.array([weight])
         loss, grads = self.rollout.loss_and_grad(joint_q, joint_qd, q_ref, tau, weights, wrt=("weight",))
-        schedule.update_from_gradient(env.global_step, grads["weight"] if weights.size > 1 else
-                                      float(grads["weight"][0]))
-        out = {"Learnable/loss": loss, "Learnable/update_s": time.perf_counter() - t0}
+        prior_free, _ = self.rollout.loss_and_grad(joint_q, joint_qd, q_ref, tau, np.zeros_like(weights), wrt=())
+        relative = np.atleast_1d(grads["weight"]) / max(prior_free, 1e-12)
+        schedule.update_from_gradient(env.global_step, relative if weights.size > 1 else float(relative[0]))
+        self._history = (self._history + [relative])[-SNR_WINDOW:]
+        out = {"Learnable/loss": loss, "Learnable/loss_prior_free": prior_free,
+               "Learnable/update_s": time.perf_counter() - t0}
+        history = np.array(self._history)
         for g, value in enumerate(np.atleast_1d(grads["weight"])):
             out[f"Learnable/dL_dw_g{g}"] = float(value)
+            out[f"Learnable/dLrel_dw_g{g}"] = float(relative[g])
+            if len(history) > 1:
+                out[f"Learnable/grad_snr_g{g}"] = float(abs(history[:, g].mean()) / max(history[:, g].std(), 1e-12))
         return out

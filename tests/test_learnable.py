@@ -60,3 +60,86 @@ def test_constraints_hold_after_updates(updater_and_env):
     assert weights[0] == pytest.approx(1.0)
     assert np.all(np.diff(weights) <= 1e-12), "the learned curve must be non-increasing"
     assert weights[-1] <= schedule.final_weight + 1e-12
+
+
+def test_the_step_follows_the_size_of_the_gradient():
+    """Gradient descent, not Adam's sign test: constant gradients of -0.001 and -0.01 learn different curves, and
+    the first step's size is proportional to (dL^/dw + weight_penalty)."""
+    from decap_diff.priors import LearnableSchedule
+
+    curves, first_steps = [], []
+    for gradient in (-0.001, -0.01):
+        schedule = LearnableSchedule(deadline_step=2400)  # the defaults: lr 0.5, weight_penalty 0.1
+        theta = schedule.theta.detach().clone()
+        for k in range(20):
+            schedule.update_from_gradient(240 + 24 * k, gradient)
+            if k == 0:
+                first_steps.append(schedule.theta.detach() - theta)
+        curves.append(np.array([schedule.weight(s) for s in range(0, 2401, 240)]))
+    assert np.abs(curves[0] - curves[1]).max() > 1e-3
+    ratio = first_steps[1].norm() / first_steps[0].norm()
+    assert float(ratio) == pytest.approx((0.1 - 0.01) / (0.1 - 0.001), rel=1e-9)
+
+
+def _updater(reference_offset: float):
+    """A fresh Go1 decap env standing at its default pose, the reference ``reference_offset`` rad off in the knees,
+    and a learnable schedule with the default objective, its curve starting as the paper's exponential."""
+    from decap_diff.imitation import standing_reference
+    from decap_diff.learnable import ScheduleUpdater
+    from decap_diff.priors import ScheduleCfg, make_schedule
+    from decap_diff.robots import get_spec
+    from decap_diff.sim.env import EnvCfg, LeggedEnv
+    from decap_diff.sim.model import SimCfg
+
+    spec = get_spec("go1")
+    sim = SimCfg(device="cpu", world_count=2)
+    reference = standing_reference(spec, steps=50, dt=sim.control_dt)
+    reference.q_ref[..., 2::3] -= reference_offset
+    schedule = make_schedule(ScheduleCfg(name="learnable", learnable_init="exponential", deadline_step=2400))
+    env = LeggedEnv(EnvCfg(robot="go1", action_mode="decap_torque"), sim, reference=reference, schedule=schedule)
+    env.global_step = 600
+    return ScheduleUpdater(env, LearnableUpdateCfg(worlds=2, horizon_s=0.04, dt=0.0005)), env, schedule
+
+
+def test_the_weight_stays_up_where_the_policy_cannot_track_and_falls_where_it_can():
+    from decap_diff.priors import ScheduleCfg, make_schedule
+
+    exponential = make_schedule(ScheduleCfg(name="learnable", learnable_init="exponential", deadline_step=2400))
+    step = 600
+    # The policy applies no torque and the reference is 0.3 rad away: only the prior can pull the knees there.
+    updater, env, schedule = _updater(0.3)
+    for _ in range(3):
+        scalars = updater.update(lambda obs: torch.zeros(obs["policy"].shape[0], 12), schedule)
+    assert scalars["Learnable/dLrel_dw_g0"] < -0.1  # a unit of weight removes more than weight_penalty of the error
+    assert schedule.weight(step) > exponential.weight(step)
+    # A policy that holds the pose on its own: the robot settles under the full prior, the policy's torque is then
+    # the prior's holding torque, and the reference the pose it holds. More prior adds little the policy does not
+    # already do, and the weight penalty lets it go.
+    from decap_diff.priors import ConstantSchedule
+
+    updater, env, schedule = _updater(0.0)
+    env.schedule = ConstantSchedule(1.0)
+    for _ in range(50):
+        env.step(torch.zeros(env.num_envs, 12))
+    env.schedule = schedule
+    held = env.joint_q[:, 7:].clone()
+    holding = env.kp[0] * (env.reference_at(env.ref_q) - held) / env.cfg.torque_action_scale
+    env.ref_q[:] = held.mean(dim=0)
+    env.global_step = step
+    for _ in range(3):
+        scalars = updater.update(lambda obs: holding, schedule)
+    assert -0.1 < scalars["Learnable/dLrel_dw_g0"] < 0  # measured -0.04
+    assert schedule.weight(step) < exponential.weight(step)
+
+
+def test_the_horizon_is_capped(updater_and_env):
+    from decap_diff.conf.schema import Config, ConfigError, validate
+    from decap_diff.learnable import ScheduleUpdater
+
+    _, env, _ = updater_and_env
+    with pytest.raises(ValueError, match="horizon_s"):
+        ScheduleUpdater(env, LearnableUpdateCfg(worlds=2, horizon_s=0.25))
+    cfg = Config()
+    cfg.train.learnable.horizon_s = 0.5
+    with pytest.raises(ConfigError, match="horizon_s"):
+        validate(cfg)

@@ -77,7 +77,7 @@ class LearnableUpdateCfg:
     Attributes:
         interval: PPO iterations between schedule updates.
         worlds: Worlds of the differentiable rollout (states sampled from the training worlds).
-        horizon_s: Rollout horizon [s].
+        horizon_s: Rollout horizon [s], at most 0.2.
         dt: Rollout physics step [s] (<= 0.0005 for accurate gradients).
     """
 
@@ -194,7 +194,8 @@ def validate(cfg: Config) -> None:
     need(ppo.update in PPO_UPDATES, "train.ppo.update", ppo.update, f"valid: {', '.join(PPO_UPDATES)}")
     at_least("train.learnable.interval", train.learnable.interval, 1)
     at_least("train.learnable.worlds", train.learnable.worlds, 1)
-    positive("train.learnable.horizon_s", train.learnable.horizon_s)
+    need(0 < train.learnable.horizon_s <= 0.2, "train.learnable.horizon_s", train.learnable.horizon_s,
+         "must lie in (0, 0.2] s (decap_diff.learnable.MAX_HORIZON_S)")
     positive("train.learnable.dt", train.learnable.dt)
     if not problems and env.episode_length_s < sim.dt * sim.decimation:
         problems.append(f"env.episode_length_s={env.episode_length_s!r}: shorter than one control step "

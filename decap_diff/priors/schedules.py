@@ -421,15 +421,21 @@ class LearnableSchedule(Schedule):
     log-linear (exponential) curve ``final_weight ** p``. The learnable part is *when* the prior is let go, the
     end point is fixed, which keeps the paper's promise that the policy ends up running on its own.
 
-    Objective, minimised by one Adam step per :meth:`update_from_gradient` call at the current step t:
-    ``J(theta) = L(w_theta(t)) + weight_penalty * sum_g w_theta,g(t)``, where ``L`` is the imitation tracking
-    error of a short differentiable rollout that the trainer runs at this weight. The ``weight_penalty`` term
-    rewards letting go of the prior; the tracking term penalises letting go faster than the policy can track
-    the reference without it (dL/dw is usually negative: more prior, less error). By the chain rule
-    ``dJ/dtheta = (dL/dw + weight_penalty) * dw/dtheta``: the weight at t goes down while
-    ``-dL/dw < weight_penalty`` and up otherwise (within the constraints, mass moves between segments).
-    Adam normalises step sizes, so ``weight_penalty`` acts as the break-even marginal benefit of the prior and
-    ``lr`` bounds how far theta moves per update (about ``lr`` per logit).
+    Objective, minimised by one gradient step per :meth:`update_from_gradient` call at the current step t:
+    ``J(theta) = L^(w_theta(t)) + weight_penalty * sum_g w_theta,g(t)``, where ``L^ = L(w) / L(0)`` is the
+    imitation tracking error of a short differentiable rollout at this weight, relative to the same rollout's error
+    without the prior (the trainer computes both, ``decap_diff.learnable``). The relative error is dimensionless
+    and barely depends on the horizon: from the same Go1 states, dL/dw at w = 0.5 is -0.0029, -0.0034 and -0.039
+    rad² over 0.05, 0.1 and 0.2 s, while dL^/dw is -0.39, -0.41 and -0.42 (at w = 0.1 it still grows from -0.79 to
+    -1.83; ``experiments/schedules/relative_gradient.py``). The ``weight_penalty`` term rewards
+    letting go of the prior; the tracking term penalises letting go faster than the policy can track without it
+    (dL^/dw is usually negative: more prior, less error). By the chain rule
+    ``dJ/dtheta = (dL^/dw + weight_penalty) * dw/dtheta``: the weight at t goes down while
+    ``-dL^/dw < weight_penalty`` (the prior removes less than ``weight_penalty`` of the prior-free error per unit
+    weight) and up otherwise. The step is plain gradient descent, so it is proportional to that balance: a
+    gradient ten times larger moves the curve ten times further (Adam, used before, normalised it away and learned
+    the same curve from any gradient of the same sign). ``lr`` scales the step; one step moves each logit by at most
+    ``max_step``.
 
     Shapes: with ``group_count`` G = 1, :meth:`weight` returns a float and dL/dw is a scalar; with G > 1 the
     weight and dL/dw have shape (G,), one entry per joint group (the trainer maps groups to joints).
@@ -451,8 +457,9 @@ class LearnableSchedule(Schedule):
         final_weight: float = 0.01,
         knot_count: int = 8,
         group_count: int = 1,
-        lr: float = 0.02,
-        weight_penalty: float = 0.05,
+        lr: float = 0.5,
+        weight_penalty: float = 0.1,
+        max_step: float = 0.5,
     ) -> None:
         """Builds the schedule with theta = 0 (the log-linear curve ``final_weight ** p``).
 
@@ -461,11 +468,13 @@ class LearnableSchedule(Schedule):
             final_weight: Weight at the deadline, in (0, 0.01].
             knot_count: Number of curve segments K, >= 1.
             group_count: Number of independently scheduled joint groups G, >= 1.
-            lr: Adam learning rate on theta, > 0.
-            weight_penalty: lambda, the cost per unit weight [units of L, e.g. rad of RMSE], >= 0.
+            lr: Gradient-descent step size on theta, > 0.
+            weight_penalty: lambda, the cost per unit weight, in units of the relative tracking error L(w) / L(0)
+                (0.1: keep the prior while a unit of weight removes more than 10 % of the prior-free error), >= 0.
+            max_step: Largest change of one logit in one update (a guard against a wild gradient), > 0.
         """
         super().__init__()
-        self._set_params(deadline_step, final_weight, knot_count, group_count, lr, weight_penalty)
+        self._set_params(deadline_step, final_weight, knot_count, group_count, lr, weight_penalty, max_step)
         self._reset_parameters(torch.zeros(self.group_count, self.knot_count, dtype=torch.float64))
         self.last_grad_norm = 0.0
         self.last_dloss_dw = [0.0] * self.group_count
@@ -480,7 +489,9 @@ class LearnableSchedule(Schedule):
         group_count: int,
         lr: float,
         weight_penalty: float,
+        max_step: float = 0.5,
     ) -> None:
+        self.max_step = _check_positive("max_step", max_step)
         self.deadline_step = _check_step(deadline_step)
         if self.deadline_step == 0:
             raise ValueError("deadline_step must be > 0")
@@ -498,7 +509,6 @@ class LearnableSchedule(Schedule):
 
     def _reset_parameters(self, theta: torch.Tensor) -> None:
         self.theta = torch.nn.Parameter(theta.detach().to(dtype=torch.float64, device="cpu").clone())
-        self.optimizer = torch.optim.Adam([self.theta], lr=self.lr)
 
     @property
     def group_count(self) -> int:
@@ -523,7 +533,7 @@ class LearnableSchedule(Schedule):
             return torch.pow(torch.tensor(self.final_weight, dtype=torch.float64), self.knot_offsets())
 
     def set_knot_weights(self, weights: Sequence[float] | torch.Tensor) -> None:
-        """Sets theta so that the curve passes through given weights at the interior knots; resets Adam.
+        """Sets theta so that the curve passes through given weights at the interior knots.
 
         Args:
             weights: Weights at ``p_1 .. p_{K-1}``, shape (K - 1,) (same for all groups) or (G, K - 1);
@@ -571,13 +581,13 @@ class LearnableSchedule(Schedule):
         return float(weight[0]) if self.group_count == 1 else weight
 
     def update_from_gradient(self, step: int, dloss_dw: float | Sequence[float] | torch.Tensor) -> None:
-        """Takes one Adam step on ``J = L(w(t)) + weight_penalty * sum(w(t))`` at the current step.
+        """Takes one gradient step on ``J = L^(w(t)) + weight_penalty * sum(w(t))`` at the current step.
 
         Args:
             step: Current global policy step t.
-            dloss_dw: dL/dw at ``w(t)`` from the trainer's differentiable rollout: a scalar, or shape
-                (group_count,) [units of L per unit weight]. A non-finite value skips the update (counted in
-                :attr:`skipped_count`).
+            dloss_dw: dL^/dw at ``w(t)``, the gradient of the relative tracking error ``L(w) / L(0)`` from the
+                trainer's differentiable rollout: a scalar, or shape (group_count,) [per unit weight]. A non-finite
+                value skips the update (counted in :attr:`skipped_count`).
         """
         step = _check_step(step)
         self.last_step = step
@@ -592,11 +602,12 @@ class LearnableSchedule(Schedule):
             self.skipped_count += 1
             return
         self.last_dloss_dw = grad.tolist()
-        self.optimizer.zero_grad(set_to_none=True)
+        self.theta.grad = None
         surrogate = ((grad + self.weight_penalty) * self.weight_tensor(step)).sum()
         surrogate.backward()
         self.last_grad_norm = float(self.theta.grad.norm())
-        self.optimizer.step()
+        with torch.no_grad():
+            self.theta -= torch.clamp(self.lr * self.theta.grad, -self.max_step, self.max_step)
         self.update_count += 1
 
     def log_scalars(self, step: int | None = None) -> dict[str, float]:
@@ -622,8 +633,8 @@ class LearnableSchedule(Schedule):
             "group_count": self.group_count,
             "lr": self.lr,
             "weight_penalty": self.weight_penalty,
+            "max_step": self.max_step,
             "theta": self.theta.detach().clone(),
-            "optimizer": self.optimizer.state_dict(),
             "last_grad_norm": self.last_grad_norm,
             "last_dloss_dw": list(self.last_dloss_dw),
             "update_count": self.update_count,
@@ -638,12 +649,12 @@ class LearnableSchedule(Schedule):
             state["group_count"],
             state["lr"],
             state["weight_penalty"],
+            state.get("max_step", 0.5),  # checkpoints before the gradient-descent update carry none
         )
         theta = torch.as_tensor(state["theta"], dtype=torch.float64)
         if theta.shape != (self.group_count, self.knot_count):
             raise ValueError(f"theta must have shape ({self.group_count}, {self.knot_count}), got {tuple(theta.shape)}")
         self._reset_parameters(theta)
-        self.optimizer.load_state_dict(state["optimizer"])
         self.last_grad_norm = float(state["last_grad_norm"])
         self.last_dloss_dw = [float(v) for v in state["last_dloss_dw"]]
         self.update_count = int(state["update_count"])
@@ -667,8 +678,9 @@ class ScheduleCfg:
         force_fraction: Adaptive: fraction of the deadline after which the guaranteed decay starts.
         knot_count: Learnable: number of curve segments.
         group_count: Learnable: number of independently scheduled joint groups.
-        lr: Learnable: Adam learning rate.
-        weight_penalty: Learnable: lambda, the cost per unit weight in the objective.
+        lr: Learnable: gradient-descent step size on the curve's logits.
+        weight_penalty: Learnable: lambda, the cost per unit weight, in units of the relative tracking error
+            L(w) / L(0) (see :class:`LearnableSchedule`).
         learnable_init: Learnable: initial curve, ``exponential`` (the paper's ``gamma ** (t / k)`` at the
             interior knots, then down to ``final_weight``) or ``loglinear`` (theta = 0).
     """
@@ -685,8 +697,8 @@ class ScheduleCfg:
     force_fraction: float = 0.5
     knot_count: int = 8
     group_count: int = 1
-    lr: float = 0.02
-    weight_penalty: float = 0.05
+    lr: float = 0.5
+    weight_penalty: float = 0.1
     learnable_init: str = "exponential"
 
 
