@@ -834,7 +834,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(f"json: {write_json(report, args.json)}")
     if args.rerun:
-        print(f"rerun recording: {args.rerun}")
+        print(f"rerun recording: {args.rerun} (open it with: rerun {args.rerun})")
     return 0
 
 

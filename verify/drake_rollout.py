@@ -195,7 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     print(paths["md"].read_text().split("\n\n![")[0])
     print(f"\nreport: {paths['json']}  {paths['md']}  {paths['fall_rate']}  {paths['attitude']}")
     if rerun:
-        print(f"rerun recording: {rerun[3]} ({rerun[0]}, level {rerun[1]}, seed {rerun[2]})")
+        print(f"rerun recording: {rerun[3]} ({rerun[0]}, level {rerun[1]}, seed {rerun[2]}; open it with: "
+              f"rerun {rerun[3]})")
     return 0
 
 
