@@ -1,10 +1,12 @@
-"""``python -m decap_diff.play POLICY``: Newton rollouts of a policy bundle on flat ground, metrics, rerun recording.
+"""``python -m decap_diff.play POLICY``: Newton rollouts of a policy bundle (flat or seeded rough ground), metrics,
+rerun recording.
 
 Every requested deployment controller of the bundle runs in a :class:`DeployEnv` (a :class:`LeggedEnv`) of
 ``--worlds`` worlds, world ``i`` with seed ``--seed + i``: the seeded command schedule of the Drake report
 (:mod:`decap_diff.commands`), the same spawn (standing still at the default pose and the spec's spawn height),
 and the same fall and metric definitions (:mod:`decap_diff.metrics`), so its figures compare one to one with
-``verify/drake_rollout.py`` on level 0 (``verify/sim2sim.py`` does that comparison).
+``verify/drake_rollout.py`` (``verify/sim2sim.py`` compares the two on level 0). ``--terrain KIND --level L`` puts
+every world on the seeded terrain that ``verify/drake_rollout.py`` builds for that kind, level and seed.
 
 Controllers (the laws of ``verify/controllers.py``, applied at every physics substep by the env's torque kernel
 ``τ = clamp(τ_ff + w·(Kp (q* − q) − Kd q̇), ±τ_max)``):
@@ -108,6 +110,12 @@ class PlayCfg:
             ``seed``; (1, 1), the default, spawns at the default pose, as the Drake rollout does.
         reset_base_vel: Spawn base linear and angular velocities are U(−v, v) per axis [m/s, rad/s]; 0 (default)
             spawns standing still.
+        terrain: Ground kind (``decap_diff.terrain.KINDS``): ``flat`` (default), ``boards``, ``steps``,
+            ``heightfield``, at roughness ``level`` on a ``terrain_size`` m square, seed ``terrain_seed``; every
+            world stands on the same ground (Drake's seeded terrain of the same settings is the same ground).
+        level: Roughness level (0: flat).
+        terrain_size: Side of the terrain square [m].
+        terrain_seed: Terrain seed.
     """
 
     duration: float = 10.0
@@ -120,6 +128,10 @@ class PlayCfg:
     graph: bool = True
     reset_joint_scale: tuple[float, float] = (1.0, 1.0)
     reset_base_vel: float = 0.0
+    terrain: str = "flat"
+    level: int = 0
+    terrain_size: float = 8.0
+    terrain_seed: int = 0
 
     @property
     def seeds(self) -> list[int]:
@@ -277,8 +289,9 @@ def _sim_cfg(bundle: PolicyBundle, worlds: int, device: str, graph: bool = True)
 
 
 def build_env(bundle: PolicyBundle, controller: str, cfg: PlayCfg) -> DeployEnv:
-    """A :class:`DeployEnv` of ``cfg.worlds`` worlds on flat ground for one controller of a checked bundle."""
+    """A :class:`DeployEnv` of ``cfg.worlds`` worlds on ``cfg.terrain`` for one controller of a checked bundle."""
     from decap_diff.sim.env import CommandCfg, EnvCfg
+    from decap_diff.terrain import TerrainCfg
 
     spec = get_spec(bundle.robot)
     names = [term.name for term in bundle.obs_layout]
@@ -300,6 +313,8 @@ def build_env(bundle: PolicyBundle, controller: str, cfg: PlayCfg) -> DeployEnv:
         reset_base_vel=cfg.reset_base_vel,
         max_tilt=cfg.max_tilt,
         commands=CommandCfg(resample_s=0.0),
+        terrain=TerrainCfg(kind=cfg.terrain, roughness=cfg.level if cfg.terrain != "flat" else 0,
+                           size=(cfg.terrain_size, cfg.terrain_size), seed=cfg.terrain_seed),
     )
     env = DeployEnv(env_cfg, _sim_cfg(bundle, cfg.worlds, cfg.device, cfg.graph), assisted=controller == "assisted",
                     seed=cfg.seed)
@@ -324,7 +339,7 @@ class ControllerRun:
     Attributes:
         controller: Controller name.
         device: The env's Warp device (``cpu``, ``cuda:0``).
-        records: One plain-data record per world: ``simulator``, ``controller``, ``level`` (0), ``seed``,
+        records: One plain-data record per world: ``simulator``, ``controller``, ``level``, ``seed``,
             ``metrics`` (:func:`decap_diff.metrics.rollout_metrics`), ``terrain``, ``commands``, ``timing``.
         timing: Wall seconds of the env build and the rollout loop, control steps run.
     """
@@ -466,7 +481,7 @@ def run_controller(bundle: PolicyBundle, controller: str, cfg: PlayCfg, recorder
     arrays = {key: np.stack(values, axis=0) for key, values in trace.items()}  # (T, W, ...)
     effort = np.array([j.effort for j in spec.actuated_joints], dtype=float)
     limits = np.minimum(np.asarray(bundle.torque_limits, dtype=float), effort[to_bundle.cpu().numpy()])
-    terrain = {**env.terrain.to_dict(), "boxes": 0}
+    terrain = {**env.terrain.to_dict(), "boxes": len(env.terrain.boxes(depth=0.01)[0])}
     timing = {"build_wall_s": build_s, "loop_wall_s": loop_s, "control_steps": ran, "worlds": W,
               "wall_s_per_step": loop_s / max(ran, 1)}
     records = []
@@ -486,7 +501,7 @@ def run_controller(bundle: PolicyBundle, controller: str, cfg: PlayCfg, recorder
         )
         metrics = rollout_metrics(samples, limits, spec.feet, reasons[w], fall_times[w], cfg.duration,
                                   nominal_base_height(spec))
-        records.append({"simulator": "newton", "controller": controller, "level": 0, "seed": int(seed),
+        records.append({"simulator": "newton", "controller": controller, "level": cfg.level, "seed": int(seed),
                         "metrics": metrics, "terrain": terrain,
                         "commands": [asdict(segment) for segment in schedules[w]],
                         "timing": {"sim_time_s": n * bundle.control_dt, "control_steps": int(n)}})
@@ -500,6 +515,7 @@ def run_controller(bundle: PolicyBundle, controller: str, cfg: PlayCfg, recorder
 _LINK_COLOR = (70, 130, 180)
 _FOOT_COLOR = (220, 120, 40)
 _GROUND_COLOR = (115, 115, 120)
+_BOX_COLOR = (158, 133, 97)  # as verify/recording.py draws Drake's boxes
 
 
 def _z_to_axis(axis: str) -> tuple[list[float], float]:
@@ -577,7 +593,7 @@ class NewtonRecorder:
         Args:
             controller: Controller name (entity prefix).
             spec: The robot.
-            terrain: The env's ``decap_diff.terrain.Terrain`` (flat).
+            terrain: The env's ``decap_diff.terrain.Terrain``.
             body_names: Spec link name of each Newton body of a world, in body order.
             schedule: The recorded world's command schedule.
             seed: The recorded world's seed.
@@ -589,6 +605,10 @@ class NewtonRecorder:
             self.stream.log("world/ground", rr.Boxes3D(centers=[[0.5 * (x0 + x1), 0.5 * (y0 + y1), -0.005]],
                                                        half_sizes=[[0.5 * (x1 - x0), 0.5 * (y1 - y0), 0.005]],
                                                        colors=[_GROUND_COLOR], fill_mode="solid"), static=True)
+            centers, half_extents = terrain.boxes(depth=0.01)
+            if len(centers):
+                self.stream.log("world/terrain", rr.Boxes3D(centers=centers, half_sizes=half_extents,
+                                                            colors=[_BOX_COLOR], fill_mode="solid"), static=True)
             self.ground_logged = True
         self.body_names = list(body_names)
 
@@ -701,7 +721,8 @@ def play(bundle: PolicyBundle, controllers: Sequence[str], cfg: PlayCfg, source:
                                                                "weight": bundle.prior.weight,
                                                                "step": bundle.prior.step}},
         "settings": {"duration": cfg.duration, "worlds": cfg.worlds, "seeds": cfg.seeds,
-                     "controllers": list(controllers), "level": 0, "terrain_kind": "flat", "dt": bundle.sim_dt,
+                     "controllers": list(controllers), "level": cfg.level, "terrain_kind": cfg.terrain,
+                     "dt": bundle.sim_dt,
                      "decimation": bundle.decimation,
                      "command_range": list(command_range), "command_range_source": range_source,
                      "max_tilt": cfg.max_tilt, "min_base_height": min_height, "contact": "MuJoCo-Warp",
@@ -782,7 +803,7 @@ def _command_range(text: str) -> tuple[float, float, float]:
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser."""
     parser = argparse.ArgumentParser(prog="python -m decap_diff.play",
-                                     description="Newton rollouts of a policy bundle on flat ground (module docstring)")
+                                     description="Newton rollouts of a policy bundle (module docstring)")
     parser.add_argument("policy", help="policy bundle (policy.pt)")
     parser.add_argument("--rerun", help="write a rerun recording (.rrd) of the first world of every controller")
     parser.add_argument("--controller", "--controllers", dest="controller", default=None,
@@ -799,11 +820,23 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: the training ranges in the bundle's config, else 0.5,0.25,0.5)")
     parser.add_argument("--max-tilt", type=_positive(float), default=1.0, help="fall at |roll| or |pitch| above "
                         "this [rad] (1.0)")
+    parser.add_argument("--terrain", default="flat", choices=("flat", "boards", "steps", "heightfield"),
+                        help="ground (flat); with --level >= 1 the seeded terrain verify/drake_rollout.py builds too")
+    parser.add_argument("--level", type=_non_negative_int, default=0, help="roughness level of --terrain (0)")
+    parser.add_argument("--terrain-size", type=_positive(float), default=8.0, help="terrain side [m] (8)")
+    parser.add_argument("--terrain-seed", type=int, default=0, help="terrain seed (0)")
     parser.add_argument("--min-base-height", type=_positive(float), default=None,
                         help="fall at a base height below this [m] (default: where the level base's collision "
                         "shapes reach the ground)")
     parser.add_argument("-q", "--quiet", action="store_true", help="only errors on stderr")
     return parser
+
+
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -828,7 +861,9 @@ def main(argv: list[str] | None = None) -> int:
     wp.config.quiet = True  # no init banner
     wp.config.log_level = wp.LOG_WARNING  # no "Module ... load" line per kernel module on stdout
     cfg = PlayCfg(duration=args.duration, worlds=args.worlds, seed=args.seed, device=args.device,
-                  command_range=args.command_range, max_tilt=args.max_tilt, min_base_height=args.min_base_height)
+                  command_range=args.command_range, max_tilt=args.max_tilt, min_base_height=args.min_base_height,
+                  terrain=args.terrain, level=args.level, terrain_size=args.terrain_size,
+                  terrain_seed=args.terrain_seed)
     report = play(bundle, controllers, cfg, str(args.policy), args.rerun)
     print(summary_table(report))
     if args.json:

@@ -338,3 +338,23 @@ def test_sim2sim_writes_its_files(tiny_path, tmp_path):
     assert {r["simulator"] for r in report["newton"]["records"]} == {"newton"}
     text = (out / "sim2sim.md").read_text()
     assert "| fall rate [share] |" in text and "## assisted" in text
+
+
+def test_play_on_rough_ground_names_its_terrain(tiny_path, tmp_path):
+    """--terrain boards --level 1: the worlds stand on the seeded boards Drake builds too, and the report says so."""
+    from decap_diff.play import main
+    from decap_diff.terrain import TerrainCfg, generate
+
+    _quiet_warp()
+    out = tmp_path / "rough.json"
+    assert main([str(tiny_path), "--device", "cpu", "--duration", "0.2", "--controllers", "torque", "--terrain",
+                 "boards", "--level", "1", "--terrain-size", "4", "--terrain-seed", "2", "--json", str(out),
+                 "-q"]) == 0
+    report = json.loads(out.read_text())
+    assert report["settings"]["terrain_kind"] == "boards" and report["settings"]["level"] == 1
+    (record,) = report["records"]
+    expected = generate(TerrainCfg(kind="boards", roughness=1, size=(4.0, 4.0), seed=2))
+    assert record["level"] == 1 and record["terrain"]["digest"] == expected.to_dict()["digest"]
+    assert record["terrain"]["boxes"] > 0
+    with pytest.raises(SystemExit):
+        main([str(tiny_path), "--level", "-1"])
