@@ -6,7 +6,8 @@ Every requested deployment controller of the bundle runs in a :class:`DeployEnv`
 (:mod:`decap_diff.commands`), the same spawn (standing still at the default pose and the spec's spawn height),
 and the same fall and metric definitions (:mod:`decap_diff.metrics`), so its figures compare one to one with
 ``verify/drake_rollout.py`` (``verify/sim2sim.py`` compares the two on level 0). ``--terrain KIND --level L`` puts
-every world on the seeded terrain that ``verify/drake_rollout.py`` builds for that kind, level and seed.
+every world on the seeded terrain that ``verify/drake_rollout.py`` builds for the same kind, level, seed and size
+(``--terrain-size``; Drake's default size depends on the commands, so pass it to both to compare).
 
 Controllers (the laws of ``verify/controllers.py``, applied at every physics substep by the env's torque kernel
 ``τ = clamp(τ_ff + w·(Kp (q* − q) − Kd q̇), ±τ_max)``):
@@ -112,7 +113,8 @@ class PlayCfg:
             spawns standing still.
         terrain: Ground kind (``decap_diff.terrain.KINDS``): ``flat`` (default), ``boards``, ``steps``,
             ``heightfield``, at roughness ``level`` on a ``terrain_size`` m square, seed ``terrain_seed``; every
-            world stands on the same ground (Drake's seeded terrain of the same settings is the same ground).
+            world stands on the same ground (Drake's seeded terrain of the same kind, level, size and seed is the same
+            ground).
         level: Roughness level (0: flat).
         terrain_size: Side of the terrain square [m].
         terrain_seed: Terrain seed.
@@ -821,7 +823,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-tilt", type=_positive(float), default=1.0, help="fall at |roll| or |pitch| above "
                         "this [rad] (1.0)")
     parser.add_argument("--terrain", default="flat", choices=("flat", "boards", "steps", "heightfield"),
-                        help="ground (flat); with --level >= 1 the seeded terrain verify/drake_rollout.py builds too")
+                        help="ground (flat); with --level >= 1 the seeded terrain verify/drake_rollout.py builds for the "
+                        "same level, seed and --terrain-size")
     parser.add_argument("--level", type=_non_negative_int, default=0, help="roughness level of --terrain (0)")
     parser.add_argument("--terrain-size", type=_positive(float), default=8.0, help="terrain side [m] (8)")
     parser.add_argument("--terrain-seed", type=int, default=0, help="terrain seed (0)")

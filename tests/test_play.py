@@ -341,7 +341,8 @@ def test_sim2sim_writes_its_files(tiny_path, tmp_path):
 
 
 def test_play_on_rough_ground_names_its_terrain(tiny_path, tmp_path):
-    """--terrain boards --level 1: the worlds stand on the seeded boards Drake builds too, and the report says so."""
+    """--terrain boards --level 1: the worlds stand on the seeded boards (the terrain digest of those settings), and
+    the report says so."""
     from decap_diff.play import main
     from decap_diff.terrain import TerrainCfg, generate
 
