@@ -823,8 +823,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-tilt", type=_positive(float), default=1.0, help="fall at |roll| or |pitch| above "
                         "this [rad] (1.0)")
     parser.add_argument("--terrain", default="flat", choices=("flat", "boards", "steps", "heightfield"),
-                        help="ground (flat); with --level >= 1 the seeded terrain verify/drake_rollout.py builds for the "
-                        "same level, seed and --terrain-size")
+                        help="ground (flat); with --level >= 1 the seeded terrain verify/drake_rollout.py builds "
+                        "for the same level, seed and --terrain-size")
     parser.add_argument("--level", type=_non_negative_int, default=0, help="roughness level of --terrain (0)")
     parser.add_argument("--terrain-size", type=_positive(float), default=8.0, help="terrain side [m] (8)")
     parser.add_argument("--terrain-seed", type=int, default=0, help="terrain seed (0)")
