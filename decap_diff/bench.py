@@ -147,17 +147,11 @@ def update_comparison(env, repeats: int) -> dict:
     import torch
 
     from decap_diff.conf.schema import PPOCfg
-    from decap_diff.policies.ppo import build_ppo
+    from decap_diff.policies.ppo import build_ppo, collect_rollout
     from decap_diff.policies.update import SyncFreeUpdate
 
     base = build_ppo(env, PPOCfg(update="rsl"), seed=0)
-    obs = env.get_observations()
-    with torch.inference_mode():
-        for _ in range(base.storage.num_transitions_per_env):
-            actions = base.act(obs)
-            obs, rewards, dones, extras = env.step(actions)
-            base.process_env_step(obs, rewards, dones, extras)
-        base.compute_returns(obs)
+    collect_rollout(env, base, env.get_observations())
     out, finals = {}, {}
     modes = [m for m in PPO_UPDATES if m != "auto"]
     for mode in modes:

@@ -51,15 +51,12 @@ class _DummyEnv:
 
 
 def _train_dummy(alg, env, iterations: int = 2) -> None:
+    from decap_diff.policies.ppo import collect_rollout
+
     obs = env.get_observations()
     alg.train_mode()
     for _ in range(iterations):
-        with torch.inference_mode():
-            for _ in range(alg.storage.num_transitions_per_env):
-                actions = alg.act(obs)
-                obs, rewards, dones, extras = env.step(actions)
-                alg.process_env_step(obs, rewards, dones, extras)
-            alg.compute_returns(obs)
+        obs = collect_rollout(env, alg, obs)
         alg.update()
 
 

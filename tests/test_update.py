@@ -24,14 +24,10 @@ def test_adaptive_rate_matches_rsl_rule(lr, kl, expected):
     assert float(got) == pytest.approx(expected, rel=1e-6)
 
 
-def _rollout(env, alg, steps: int) -> None:
-    obs = env.get_observations()
-    with torch.inference_mode():
-        for _ in range(steps):
-            actions = alg.act(obs)
-            obs, rewards, dones, extras = env.step(actions)
-            alg.process_env_step(obs, rewards, dones, extras)
-        alg.compute_returns(obs)
+def _rollout(env, alg) -> None:
+    from decap_diff.policies.ppo import collect_rollout
+
+    collect_rollout(env, alg, env.get_observations())
 
 
 def test_sync_free_update_matches_rsl(position_env):
@@ -39,7 +35,7 @@ def test_sync_free_update_matches_rsl(position_env):
 
     cfg = PPOCfg(num_steps_per_env=8, num_mini_batches=2, num_learning_epochs=3)
     plain = build_ppo(position_env, cfg, seed=3)
-    _rollout(position_env, plain, cfg.num_steps_per_env)
+    _rollout(position_env, plain)
     fast = copy.deepcopy(plain)
     SyncFreeUpdate(fast)
     before = [p.detach().clone() for p in plain.actor.parameters()]
@@ -67,7 +63,7 @@ def test_checkpoint_round_trip_keeps_a_plain_rate(position_env, tmp_path):
     cfg = PPOCfg(num_steps_per_env=4, num_mini_batches=1, num_learning_epochs=1)
     alg = build_ppo(position_env, cfg, seed=0)
     SyncFreeUpdate(alg)
-    _rollout(position_env, alg, cfg.num_steps_per_env)
+    _rollout(position_env, alg)
     alg.update()
     save_checkpoint(tmp_path / "c.pt", alg, 1, position_env)
     state = load_checkpoint(tmp_path / "c.pt", position_env.spec)
@@ -78,6 +74,6 @@ def test_checkpoint_round_trip_keeps_a_plain_rate(position_env, tmp_path):
     again = build_ppo(position_env, cfg, seed=2)
     update = SyncFreeUpdate(again)
     again.load(state, None, strict=True)
-    _rollout(position_env, again, cfg.num_steps_per_env)
+    _rollout(position_env, again)
     again.update()  # re-binds the loaded rate to the device tensor
     assert all(g["lr"] is update.lr for g in again.optimizer.param_groups)

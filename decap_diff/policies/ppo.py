@@ -197,6 +197,18 @@ class EpisodeWindow:
         return (reward / total, length / total) if total > 0 else (None, None)
 
 
+def collect_rollout(env, alg, obs):
+    """One PPO rollout: ``num_steps_per_env`` steps of ``env`` into ``alg``'s storage, then the returns (GAE), with
+    no autograd; returns the last observations."""
+    with torch.inference_mode():
+        for _ in range(alg.storage.num_transitions_per_env):
+            actions = alg.act(obs)
+            obs, rewards, dones, extras = env.step(actions)
+            alg.process_env_step(obs, rewards, dones, extras)
+        alg.compute_returns(obs)
+    return obs
+
+
 def keep_history(out_dir: Path, iteration: int, keep: int) -> None:
     """Link ``checkpoint.pt`` as ``model_<iteration>.pt`` and delete all but the newest ``keep`` of those."""
     if keep == 0:
@@ -260,12 +272,7 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
     warm_start = None  # end of this segment's first iteration: the ETA leaves out its compile and capture time
     for it in range(start_iteration, iterations):
         t0 = time.time()
-        with torch.inference_mode():
-            for _ in range(steps):
-                actions = alg.act(obs)
-                obs, rewards, dones, extras = env.step(actions)
-                alg.process_env_step(obs, rewards, dones, extras)
-            alg.compute_returns(obs)
+        obs = collect_rollout(env, alg, obs)
         t1 = time.time()
         losses = alg.update()
         t2 = time.time()
