@@ -45,7 +45,8 @@ def adaptive_learning_rate(lr: torch.Tensor, kl_mean: torch.Tensor, desired_kl: 
 
 
 class SyncFreeUpdate:
-    """PPO's update for rsl-rl-lib's ``PPO`` (feed-forward actor and critic, no RND or symmetry, one GPU).
+    """PPO's update for rsl-rl-lib's ``PPO`` (feed-forward actor and critic, one device; none of RND, symmetry,
+    per-minibatch advantage normalisation or mixed precision, which this library does not configure).
 
     Replaces ``alg.optimizer`` by Adam over the same parameters with the rate in a device tensor (state carried
     over), and ``alg.update`` by :meth:`update`. ``alg.learning_rate`` is refreshed after every update, so
@@ -57,9 +58,10 @@ class SyncFreeUpdate:
     """
 
     def __init__(self, alg, graph: bool = False) -> None:
-        if alg.rnd or alg.symmetry or alg.actor.is_recurrent or alg.critic.is_recurrent or alg.is_multi_gpu:
-            raise ValueError("the sync-free PPO update covers feed-forward networks on one device without RND or "
-                             "symmetry; use ppo.update=rsl")
+        if (alg.rnd or alg.symmetry or alg.actor.is_recurrent or alg.critic.is_recurrent or alg.is_multi_gpu
+                or alg.normalize_advantage_per_mini_batch or alg.use_mixed_precision):
+            raise ValueError("the sync-free PPO update covers feed-forward networks on one device without RND, "
+                             "symmetry, per-minibatch advantage normalisation or mixed precision; use ppo.update=rsl")
         self.alg = alg
         self.device = torch.device(alg.device)
         self.graph = graph and self.device.type == "cuda"
