@@ -71,7 +71,7 @@ class ScheduleUpdater:
         weight = schedule.weight(env.global_step)
         weights = weight.detach().cpu().numpy() if isinstance(weight, torch.Tensor) else np.array([weight])
         loss, grads = self.rollout.loss_and_grad(joint_q, joint_qd, q_ref, tau, weights, wrt=("weight",))
-        prior_free, _ = self.rollout.loss_and_grad(joint_q, joint_qd, q_ref, tau, np.zeros_like(weights), wrt=())
+        prior_free = self.rollout.loss(joint_q, joint_qd, q_ref, tau, np.zeros_like(weights))
         relative = np.atleast_1d(grads["weight"]) / max(prior_free, 1e-12)
         schedule.update_from_gradient(env.global_step, relative if weights.size > 1 else float(relative[0]))
         self._history = (self._history + [relative])[-SNR_WINDOW:]

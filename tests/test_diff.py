@@ -155,3 +155,25 @@ def test_loss_is_the_documented_mean(spec, rollout, scenario):
     assert loss == pytest.approx(joints + 4.0 * height, rel=1e-4)
     assert rollout.loss(weights=WEIGHT, **scenario) == pytest.approx(joints, rel=1e-4)
     assert np.isfinite(grads["weight"]).all()
+
+
+def test_torch_autograd_bridge_chains_through_the_rollout(rollout, scenario):
+    """rollout_loss backpropagates the tape's gradients into torch parameters upstream of the prior's."""
+    import torch
+
+    from decap_diff.sim.diff import rollout_loss
+
+    s = scenario
+    theta = torch.zeros(1, dtype=torch.float64, requires_grad=True)  # w = sigmoid(theta) = 0.5
+    gain = torch.ones((), dtype=torch.float64, requires_grad=True)  # kp = gain * the spec's prior kp
+    kp_spec = torch.as_tensor(rollout.spec.per_joint(rollout.spec.prior_kp), dtype=torch.float64)
+    loss = rollout_loss(rollout, s["joint_q"], s["joint_qd"], s["q_ref"], s["tau_policy"],
+                        weights=torch.sigmoid(theta), kp=gain * kp_spec)
+    loss.backward()
+    reference, grads = rollout.loss_and_grad(s["joint_q"], s["joint_qd"], s["q_ref"], s["tau_policy"], 0.5,
+                                             kp=kp_spec.numpy(), wrt=("weight", "kp"))
+    assert float(loss.detach()) == pytest.approx(reference, rel=1e-6)
+    # chain rule: d sigmoid / d theta = 0.25 at 0; dkp_j / dgain = kp_j
+    assert float(theta.grad) == pytest.approx(0.25 * grads["weight"][0], rel=1e-6)
+    assert float(gain.grad) == pytest.approx(float(np.dot(grads["kp"], kp_spec.numpy())), rel=1e-6)
+    assert grads["weight"][0] != 0

@@ -648,6 +648,63 @@ class DiffRollout:
 # --- gradient check ---------------------------------------------------------------------------------------------
 
 
+def rollout_loss(rollout: DiffRollout, joint_q, joint_qd=None, q_ref=None, tau_policy=None, *, weights,
+                 kp=None, kd=None, tau_offset=None, height_ref=None):
+    """The rollout's loss as a torch scalar that backpropagates into the prior's parameters.
+
+    A ``torch.autograd.Function`` over :meth:`DiffRollout.loss_and_grad`: torch code can compose the loss with
+    anything upstream of the parameters (a schedule's logits, a learned gain scale) and call ``backward()``. The
+    tape runs once in the forward pass, for the parameters that require grad.
+
+    Example::
+
+        theta = torch.zeros(1, requires_grad=True)
+        loss = rollout_loss(rollout, joint_q, joint_qd, q_ref, weights=torch.sigmoid(theta))
+        loss.backward()  # theta.grad = dL/dw * sigmoid'(theta)
+
+    Args:
+        rollout: The differentiable rollout.
+        joint_q, joint_qd, q_ref, tau_policy, height_ref: As in :meth:`DiffRollout.loss_and_grad` (no gradient).
+        weights: Prior weight per group, a torch tensor of shape (G,) (or a scalar).
+        kp, kd, tau_offset: Torch tensors of shape (J,) or scalars, or None for the defaults; a scalar's gradient
+            is the sum over joints.
+
+    Returns:
+        The loss [rad²], a float64 scalar tensor.
+    """
+    import torch
+
+    def tensor(value):
+        return None if value is None else torch.as_tensor(value, dtype=torch.float64)
+
+    class _Loss(torch.autograd.Function):
+        @staticmethod
+        def forward(ctx, weights, kp, kd, tau_offset):
+            params = dict(zip(PARAMETERS, (weights, kp, kd, tau_offset), strict=True))
+            wrt = tuple(name for name, value in params.items() if value is not None and ctx.needs_input_grad[
+                PARAMETERS.index(name)])
+
+            def plain(value):
+                return None if value is None else value.detach().cpu().numpy()
+
+            loss, grads = rollout.loss_and_grad(joint_q, joint_qd, q_ref, tau_policy, plain(weights),
+                                                kp=plain(kp), kd=plain(kd), tau_offset=plain(tau_offset),
+                                                height_ref=height_ref, wrt=wrt)
+            ctx.grads = {}
+            for name, grad in grads.items():
+                value = params[name]
+                grad = torch.as_tensor(grad, dtype=value.dtype, device=value.device)
+                ctx.grads[name] = grad.reshape(value.shape) if grad.numel() == value.numel() else \
+                    grad.sum().reshape(value.shape)
+            return torch.tensor(loss, dtype=torch.float64)
+
+        @staticmethod
+        def backward(ctx, grad_output):
+            return tuple(grad_output * ctx.grads[name] if name in ctx.grads else None for name in PARAMETERS)
+
+    return _Loss.apply(tensor(weights), tensor(kp), tensor(kd), tensor(tau_offset))
+
+
 def standing_scenario(rollout: DiffRollout, seed: int = 0, settle_seconds: float = 0.5,
                       offset: float = 0.1) -> dict[str, np.ndarray]:
     """Start states and references of a standing robot whose reference differs from its pose.
