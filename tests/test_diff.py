@@ -177,3 +177,22 @@ def test_torch_autograd_bridge_chains_through_the_rollout(rollout, scenario):
     assert float(theta.grad) == pytest.approx(0.25 * grads["weight"][0], rel=1e-6)
     assert float(gain.grad) == pytest.approx(float(np.dot(grads["kp"], kp_spec.numpy())), rel=1e-6)
     assert grads["weight"][0] != 0
+
+
+def test_gradient_of_the_policy_torque_sequence(rollout, scenario):
+    """dL/dτ_policy (S, W, J) against a central difference along a random direction of the whole sequence."""
+    s = scenario
+    segments = rollout.cfg.segment_count
+    tau = np.broadcast_to(s["tau_policy"], (segments, *s["tau_policy"].shape)).copy()
+    _, grads = rollout.loss_and_grad(s["joint_q"], s["joint_qd"], s["q_ref"], tau, WEIGHT, wrt=("tau_policy",))
+    gradient = grads["tau_policy"]
+    assert gradient.shape == tau.shape and np.abs(gradient).max() > 0
+    # a direction mostly along the gradient (a random one changes the loss below float32 resolution), perturbed
+    noise = np.random.default_rng(3).normal(size=tau.shape)
+    direction = gradient / np.linalg.norm(gradient) + 0.5 * noise / np.linalg.norm(noise)
+    direction /= np.linalg.norm(direction)
+    eps = 0.2  # N·m along a unit direction over all policy steps, worlds and joints
+    plus = rollout.loss(s["joint_q"], s["joint_qd"], s["q_ref"], tau + eps * direction, WEIGHT)
+    minus = rollout.loss(s["joint_q"], s["joint_qd"], s["q_ref"], tau - eps * direction, WEIGHT)
+    finite = (plus - minus) / (2 * eps)
+    assert float(np.sum(gradient * direction)) == pytest.approx(finite, rel=0.05)

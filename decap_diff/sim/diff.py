@@ -77,7 +77,10 @@ NON_GRADIENT_SOLVERS: dict[str, str] = {
 """Solvers refused for gradients, with the reason."""
 
 PARAMETERS: tuple[str, ...] = ("weight", "kp", "kd", "tau_offset")
-"""Names :meth:`DiffRollout.loss_and_grad` can differentiate w.r.t. (its ``wrt`` argument)."""
+"""The prior's parameters :meth:`DiffRollout.loss_and_grad` can differentiate w.r.t. (its ``wrt`` argument)."""
+
+INPUTS: tuple[str, ...] = ("tau_policy",)
+"""Rollout inputs it can differentiate w.r.t. too: the policy's torque sequence, shape (S, W, J)."""
 
 MAX_DT = 0.0005
 """Largest physics step [s] whose tape gradients were found to match finite differences."""
@@ -356,7 +359,7 @@ class DiffRollout:
 
         shape = (cfg.segment_count, cfg.world_count, dof_count)
         self._q_ref = wp.zeros(shape, dtype=float, device=self.device)
-        self._tau_policy = wp.zeros(shape, dtype=float, device=self.device)
+        self._tau_policy = wp.zeros(shape, dtype=float, device=self.device, requires_grad=True)
         self._height_ref = wp.zeros(cfg.world_count, dtype=float, device=self.device)
         self._params = {
             "weight": wp.zeros(self.group_count, dtype=float, device=self.device, requires_grad=True),
@@ -429,15 +432,16 @@ class DiffRollout:
             tau_offset: Constant torque added per joint [N·m], shape (J,) or scalar; ``None`` for zeros.
             height_ref: Base-height reference per world [m], shape (W,) or scalar, used when
                 ``cfg.height_weight > 0``; ``None`` keeps each world's start height.
-            wrt: Parameters to return gradients for, from :data:`PARAMETERS`.
+            wrt: Parameters to return gradients for, from :data:`PARAMETERS` and :data:`INPUTS`.
 
         Returns:
             ``(loss, grads)``: the loss [rad²] and, per name in ``wrt``, dL/d(parameter): ``weight`` shape (G,),
-            ``kp`` / ``kd`` / ``tau_offset`` shape (J,).
+            ``kp`` / ``kd`` / ``tau_offset`` shape (J,), ``tau_policy`` shape (S, W, J) (per policy step of the
+            horizon, per world; a torque held over the horizon has the sum over S as its gradient).
         """
-        unknown = [name for name in wrt if name not in PARAMETERS]
+        unknown = [name for name in wrt if name not in PARAMETERS + INPUTS]
         if unknown:
-            raise ValueError(f"cannot differentiate w.r.t. {unknown}; valid: {', '.join(PARAMETERS)}")
+            raise ValueError(f"cannot differentiate w.r.t. {unknown}; valid: {', '.join(PARAMETERS + INPUTS)}")
         self._set_inputs(joint_q, joint_qd, q_ref, tau_policy, weights, kp, kd, tau_offset, height_ref)
         tape = self._tape
         start = time.perf_counter()
@@ -445,7 +449,8 @@ class DiffRollout:
             loss = self._forward(tape)
             forward = time.perf_counter() - start
             tape.backward(self._loss)
-            grads = {name: self._params[name].grad.numpy().astype(np.float64) for name in wrt}
+            arrays = dict(self._params, tau_policy=self._tau_policy)
+            grads = {name: arrays[name].grad.numpy().astype(np.float64) for name in wrt}
             total = time.perf_counter() - start
         finally:
             tape.reset()  # zeroes every gradient the tape touched and forgets the launches, also after an error
