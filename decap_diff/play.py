@@ -54,6 +54,8 @@ from decap_diff.commands import (
     CommandSegment,
     command_at,
     command_schedule,
+    constant_schedule,
+    parse_constant_command,
     training_command_range,
 )
 from decap_diff.metrics import (
@@ -118,6 +120,8 @@ class PlayCfg:
         level: Roughness level (0: flat).
         terrain_size: Side of the terrain square [m].
         terrain_seed: Terrain seed.
+        constant_command: Hold this (v_x, v_y, ω_z) for the whole rollout instead of the seeded schedule (as
+            ``verify/drake_rollout.py --commands constant:VX,VY,WZ``).
     """
 
     duration: float = 10.0
@@ -134,6 +138,7 @@ class PlayCfg:
     level: int = 0
     terrain_size: float = 8.0
     terrain_seed: int = 0
+    constant_command: tuple[float, float, float] | None = None
 
     @property
     def seeds(self) -> list[int]:
@@ -414,7 +419,8 @@ def run_controller(bundle: PolicyBundle, controller: str, cfg: PlayCfg, recorder
     own_last = {name: torch.zeros(W, bundle.joint_count, device=dev) for name in networks[1:]}
     command_range, _ = command_range_of(bundle, cfg.command_range)
     seeds = cfg.seeds
-    schedules = [command_schedule(s, cfg.duration, command_range) for s in seeds]
+    schedules = [constant_schedule(cfg.duration, cfg.constant_command) if cfg.constant_command is not None
+                 else command_schedule(s, cfg.duration, command_range) for s in seeds]
     min_height = cfg.min_base_height if cfg.min_base_height is not None else collapse_height(spec)
     com_b = torch.as_tensor(spec.link(spec.base).inertial.com, dtype=torch.float32, device=dev)
     if recorder is not None:
@@ -727,6 +733,7 @@ def play(bundle: PolicyBundle, controllers: Sequence[str], cfg: PlayCfg, source:
                      "dt": bundle.sim_dt,
                      "decimation": bundle.decimation,
                      "command_range": list(command_range), "command_range_source": range_source,
+                     "constant_command": None if cfg.constant_command is None else list(cfg.constant_command),
                      "max_tilt": cfg.max_tilt, "min_base_height": min_height, "contact": "MuJoCo-Warp",
                      "rerun": None if rerun_path is None else str(rerun_path)},
         "records": records,
@@ -828,11 +835,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--level", type=_non_negative_int, default=0, help="roughness level of --terrain (0)")
     parser.add_argument("--terrain-size", type=_positive(float), default=8.0, help="terrain side [m] (8)")
     parser.add_argument("--terrain-seed", type=int, default=0, help="terrain seed (0)")
+    parser.add_argument("--commands", type=_constant_command, default=None, metavar="constant:VX,VY,WZ",
+                        help="hold one command for the whole rollout instead of the seeded forward, lateral, turn, "
+                        "stop schedule (the same option as verify/drake_rollout.py)")
     parser.add_argument("--min-base-height", type=_positive(float), default=None,
                         help="fall at a base height below this [m] (default: where the level base's collision "
                         "shapes reach the ground)")
     parser.add_argument("-q", "--quiet", action="store_true", help="only errors on stderr")
     return parser
+
+
+def _constant_command(text: str) -> tuple[float, float, float]:
+    try:
+        return parse_constant_command(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def _non_negative_int(text: str) -> int:
@@ -866,7 +883,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = PlayCfg(duration=args.duration, worlds=args.worlds, seed=args.seed, device=args.device,
                   command_range=args.command_range, max_tilt=args.max_tilt, min_base_height=args.min_base_height,
                   terrain=args.terrain, level=args.level, terrain_size=args.terrain_size,
-                  terrain_seed=args.terrain_seed)
+                  terrain_seed=args.terrain_seed, constant_command=args.commands)
     report = play(bundle, controllers, cfg, str(args.policy), args.rerun)
     print(summary_table(report))
     if args.json:

@@ -359,3 +359,19 @@ def test_play_on_rough_ground_names_its_terrain(tiny_path, tmp_path):
     assert record["terrain"]["boxes"] > 0
     with pytest.raises(SystemExit):
         main([str(tiny_path), "--level", "-1"])
+
+
+def test_play_holds_a_constant_command(tiny_path, tmp_path):
+    """--commands constant:VX,VY,WZ, as in the Drake report: one segment over the whole rollout."""
+    from decap_diff.play import main
+
+    _quiet_warp()
+    out = tmp_path / "constant.json"
+    assert main([str(tiny_path), "--device", "cpu", "--duration", "0.2", "--controllers", "torque", "--commands",
+                 "constant:0.3,0,0.1", "--json", str(out), "-q"]) == 0
+    report = json.loads(out.read_text())
+    assert report["settings"]["constant_command"] == [0.3, 0.0, 0.1]
+    (record,) = report["records"]
+    assert [s["command"] for s in record["commands"]] == [[0.3, 0.0, 0.1]]
+    with pytest.raises(SystemExit):
+        main([str(tiny_path), "--commands", "forward"])
