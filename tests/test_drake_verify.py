@@ -630,3 +630,38 @@ def test_a_network_that_never_returns_is_refused_at_load(small, monkeypatch):
             vp.check_policy(dataclasses.replace(small, networks={**small.networks, "torque": stuck}))
     finally:
         release.set()
+
+
+def test_a_network_given_the_wrong_joint_order_is_not_ok(tmp_path):
+    """The trained Go1 position network as a foreign ONNX file: with the right joint order in its sidecar it walks
+    (outcome ok); with the joints listed by type (all hips, all thighs, all calves) instead of by leg, the same
+    network drives the wrong joints and the rollout is not ok, though a fall count alone may miss it."""
+    import yaml
+
+    from decap_diff.policies.bundle import load_bundle
+    from decap_diff.policies.export import export_onnx
+
+    bundle = load_bundle(Path(__file__).parent.parent / "experiments/results/go1_h100_switch/robust/policy.pt")
+    export_onnx(bundle, "position", tmp_path / "position.onnx")
+    network = bundle.network("position")
+    names = list(bundle.joint_names)
+    by_type = [n for part in ("hip", "thigh", "calf") for n in names if n.endswith(f"_{part}_joint")]
+    assert by_type != names
+    spec = get_spec("go1")
+
+    def sidecar(joint_names):
+        return {"robot": "go1", "joint_names": joint_names,
+                "default_joint_pos": {n: spec.default_joint_pos[n] for n in joint_names},
+                "control_dt": bundle.control_dt, "obs_layout": [t.to_dict() for t in bundle.obs_layout],
+                "obs_clip": bundle.obs_clip, "action_clip": bundle.action_clip,
+                "action": {"type": "position", "scale": 0.25},
+                "pd_gains": {"kp": list(network.pd_gains.kp), "kd": list(network.pd_gains.kd)},
+                "command_range": [0.5, 0.25, 0.5]}
+
+    cfg = RolloutCfg(duration=4.0, constant_command=(0.4, 0.0, 0.0))
+    outcomes = {}
+    for label, joint_names in (("right", names), ("by_type", by_type)):
+        (tmp_path / f"{label}.yaml").write_text(yaml.safe_dump(sidecar(joint_names)))
+        policy = load_policy(tmp_path / "position.onnx", tmp_path / f"{label}.yaml")
+        outcomes[label] = run_rollout(policy, "position", 0, 0, cfg).metrics["outcome"]
+    assert outcomes["right"] == "ok" and outcomes["by_type"] != "ok", outcomes
