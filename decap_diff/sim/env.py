@@ -24,7 +24,7 @@ from decap_diff.imitation import ImitationData
 from decap_diff.robots import get_spec
 from decap_diff.sim import terms
 from decap_diff.sim.model import FREE_COORDS, FREE_DOFS, SimCfg, build_model, initial_joint_q
-from decap_diff.sim.randomization import RandomizationCfg, uniform
+from decap_diff.sim.randomization import RandomizationCfg, pushes, uniform, varies
 from decap_diff.terrain import TerrainCfg
 
 log = logging.getLogger(__name__)
@@ -345,7 +345,6 @@ class LeggedEnv:
         self.rew_buf = torch.zeros(W, device=dev)
         self.nonfinite_count = torch.zeros((), dtype=torch.long, device=dev)
         self.nonfinite_action_count = torch.zeros((), dtype=torch.long, device=dev)
-
 
         dt = self.sim_cfg.control_dt
         task = dict(self.cfg.rewards)
@@ -754,11 +753,11 @@ class LeggedEnv:
         import warp as wp
 
         r, W, dev, g = self.cfg.randomization, self.num_envs, self.torch_device, self.generator
-        if tuple(r.friction) != (0.0, 0.0):
+        if varies(r, "friction"):
             self.friction = uniform(*r.friction, (W,), g, dev)
             # every geom of a world, the ground's too: MuJoCo takes the larger friction of a contact's two geoms
             wp.to_torch(self.solver.mjw_model.geom_friction)[:, :, 0] = self.friction[:, None]
-        if tuple(r.added_base_mass) != (0.0, 0.0):
+        if varies(r, "added_base_mass"):
             self.added_base_mass = uniform(*r.added_base_mass, (W,), g, dev)
             mass = wp.to_torch(self.model.body_mass).view(W, self.layout.body_count)
             inv_mass = wp.to_torch(self.model.body_inv_mass).view(W, self.layout.body_count)
@@ -770,10 +769,10 @@ class LeggedEnv:
     def _randomize_reset(self, mask: torch.Tensor) -> None:
         """Motor strength and PD gain factors of the worlds in ``mask`` (W, 1); identity ranges draw nothing."""
         r, W, J, dev, g = self.cfg.randomization, self.num_envs, self.num_actions, self.torch_device, self.generator
-        if tuple(r.motor_strength) != (1.0, 1.0):
+        if varies(r, "motor_strength"):
             self.motor_strength.copy_(torch.where(mask, uniform(*r.motor_strength, (W, J), g, dev),
                                                   self.motor_strength))
-        if tuple(r.kp_factor) != (1.0, 1.0) or tuple(r.kd_factor) != (1.0, 1.0):
+        if varies(r, "kp_factor") or varies(r, "kd_factor"):
             self._kp_factor.copy_(torch.where(mask, uniform(*r.kp_factor, (W, J), g, dev), self._kp_factor))
             self._kd_factor.copy_(torch.where(mask, uniform(*r.kd_factor, (W, J), g, dev), self._kd_factor))
             torch.mul(self._base_kp, self._kp_factor, out=self.kp)
@@ -784,7 +783,7 @@ class LeggedEnv:
         import newton
 
         r = self.cfg.randomization
-        if r.push_interval_s <= 0 or r.push_max_vel <= 0:
+        if not pushes(r):
             return
         interval = max(1, int(round(r.push_interval_s / self.sim_cfg.control_dt)))
         if self.global_step % interval:

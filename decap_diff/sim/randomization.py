@@ -52,17 +52,30 @@ class RandomizationCfg:
     obs_noise: dict[str, float] = field(default_factory=dict)
 
 
+IDENTITY = {"friction": (0.0, 0.0), "added_base_mass": (0.0, 0.0), "motor_strength": (1.0, 1.0),
+            "kp_factor": (1.0, 1.0), "kd_factor": (1.0, 1.0)}
+"""The range of each drawn quantity that changes nothing (and draws nothing)."""
+
+
+def varies(cfg: RandomizationCfg, name: str) -> bool:
+    """True when the range of ``name`` (a key of :data:`IDENTITY`) changes something."""
+    return tuple(getattr(cfg, name)) != IDENTITY[name]
+
+
+def pushes(cfg: RandomizationCfg) -> bool:
+    """True when the robots are pushed."""
+    return cfg.push_interval_s > 0 and cfg.push_max_vel > 0
+
+
 def is_identity(cfg: RandomizationCfg) -> bool:
     """True when ``cfg`` changes nothing (the default)."""
-    return (tuple(cfg.friction) == (0.0, 0.0) and tuple(cfg.added_base_mass) == (0.0, 0.0)
-            and tuple(cfg.motor_strength) == (1.0, 1.0) and tuple(cfg.kp_factor) == (1.0, 1.0)
-            and tuple(cfg.kd_factor) == (1.0, 1.0) and cfg.push_interval_s == 0 and not any(cfg.obs_noise.values()))
+    return not any(varies(cfg, name) for name in IDENTITY) and not pushes(cfg) and not any(cfg.obs_noise.values())
 
 
 def check(cfg: RandomizationCfg, obs_names) -> list[str]:
     """Problems of ``cfg`` (empty when valid): ranges low <= high, factors and friction >= 0, known noise terms."""
     problems = []
-    for name in ("friction", "added_base_mass", "motor_strength", "kp_factor", "kd_factor"):
+    for name in IDENTITY:
         low, high = getattr(cfg, name)
         if low > high:
             problems.append(f"env.randomization.{name}={[low, high]}: low must not exceed high")
