@@ -250,7 +250,9 @@ def main(argv: list[str] | None = None) -> int:
         result["policy_steps_per_s"] = raw
     else:
         env._reset_worlds(torch.ones(env.num_envs, dtype=torch.bool, device=env.torch_device))
-        result["update"] = args.update
+        from decap_diff.policies.ppo import resolve_update
+
+        result["update"] = resolve_update(args.update, env.torch_device)
         result.update(train_iterations(env, max(1, args.steps), args.update))
         if args.mode == "profile":
             result.update(profile_iterations(env, max(1, args.steps), args.update))

@@ -65,6 +65,13 @@ def rsl_config(cfg: PPOCfg, dist: DistInfo = SINGLE) -> dict:
     }
 
 
+def resolve_update(update: str, device: torch.device, dist: DistInfo = SINGLE) -> str:
+    """``train.ppo.update`` as it runs: ``auto`` is ``graph`` on one CUDA device, else ``rsl``."""
+    if update != "auto":
+        return update
+    return "graph" if device.type == "cuda" and not dist.enabled else "rsl"
+
+
 def build_ppo(env, cfg: PPOCfg, seed: int, dist: DistInfo = SINGLE):
     """rsl-rl-lib's PPO for ``env``: networks and the action sampling that follows seeded by ``seed`` (pass
     ``train.seed + rank`` under torchrun); with several ranks, rank 0's networks are broadcast to all."""
@@ -83,9 +90,7 @@ def build_ppo(env, cfg: PPOCfg, seed: int, dist: DistInfo = SINGLE):
         quiet.close()
     if dist.enabled:
         alg.broadcast_parameters()
-    update = cfg.update
-    if update == "auto":
-        update = "graph" if env.torch_device.type == "cuda" and not dist.enabled else "rsl"
+    update = resolve_update(cfg.update, env.torch_device, dist)
     if update != "rsl":
         from decap_diff.policies.update import SyncFreeUpdate
 
