@@ -273,6 +273,12 @@ def rollout_metrics(samples: RolloutSamples, torque_limits: np.ndarray, feet: Se
     }
 
 
+def format_outcomes(row: Mapping[str, Any]) -> str:
+    """``"4 ok, 1 stalled"``: the non-zero outcome counts of an :func:`aggregate` row ("–" for rows without)."""
+    counts = row.get("outcomes") or {}
+    return ", ".join(f"{n} {name}" for name, n in counts.items() if n) or "–"
+
+
 def _field(record: Any, name: str) -> Any:
     return record[name] if isinstance(record, Mapping) else getattr(record, name)
 

@@ -63,6 +63,7 @@ from decap_diff.metrics import (
     aggregate,
     collapse_height,
     fall_reason,
+    format_outcomes,
     roll_pitch_yaw,
     rollout_metrics,
 )
@@ -777,12 +778,11 @@ def summary_table(report: Mapping[str, Any]) -> str:
     lines = [f"{'controller':<10} {'falls':>7} {'survived[s]':>11} {'v err[m/s]':>10} {'w err[rad/s]':>12} "
              f"{'roll RMS':>8} {'pitch RMS':>9} {'|tau|[Nm]':>9} {'max tau':>7}  outcomes"]
     for row in report["aggregates"]:
-        outcomes = ", ".join(f"{n} {name}" for name, n in (row.get("outcomes") or {}).items() if n)
         lines.append(f"{row['controller']:<10} {row['falls']:>3}/{row['rollouts']:<3} "
                      f"{fmt(row['survival_time_mean'], 2):>11} {fmt(row['lin_vel_error_rms_mean']):>10} "
                      f"{fmt(row['yaw_rate_error_rms_mean']):>12} {fmt(row['roll_rms_mean']):>8} "
                      f"{fmt(row['pitch_rms_mean']):>9} {fmt(row['torque_abs_mean_mean'], 2):>9} "
-                     f"{fmt(row['torque_max_max'], 1):>7}  {outcomes}")
+                     f"{fmt(row['torque_max_max'], 1):>7}  {format_outcomes(row)}")
     return "\n".join(lines)
 
 

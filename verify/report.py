@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from decap_diff.metrics import AGGREGATE_FIELDS, aggregate  # noqa: F401  (AGGREGATE_FIELDS re-exported)
+from decap_diff.metrics import AGGREGATE_FIELDS, aggregate, format_outcomes  # noqa: F401  (AGGREGATE_FIELDS re-exported)
 from verify.rollout import RolloutResult
 
 FORMAT = "decap_diff.drake_report"
@@ -126,7 +126,7 @@ def markdown(report: Mapping[str, Any]) -> str:
     ]
     for row in report["aggregates"]:
         lines.append(
-            f"| {row['controller']} | {row['level']} | {row['falls']}/{row['rollouts']} | {_outcomes(row)} | "
+            f"| {row['controller']} | {row['level']} | {row['falls']}/{row['rollouts']} | {format_outcomes(row)} | "
             f"{_fmt(row['survival_time_mean'], 2)} | {_fmt(row['lin_vel_error_rms_mean'])} | "
             f"{_fmt(row['yaw_rate_error_rms_mean'])} | {_fmt(row['roll_rms_mean'])} | {_fmt(row['pitch_rms_mean'])} | "
             f"{_fmt(row.get('base_height_mean_mean'))} / {_fmt(row.get('base_height_min_min'))} | "
@@ -153,12 +153,6 @@ def markdown(report: Mapping[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
-
-
-def _outcomes(row: Mapping[str, Any]) -> str:
-    """``"4 ok, 1 stalled"``: the non-zero outcome counts of an aggregate row ("–" for reports without them)."""
-    counts = row.get("outcomes") or {}
-    return ", ".join(f"{n} {name}" for name, n in counts.items() if n) or "–"
 
 
 def plot_fall_rate(report: Mapping[str, Any], path: Path) -> None:
