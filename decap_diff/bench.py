@@ -1,10 +1,11 @@
-"""``python -m decap_diff.bench physics|env|train|profile|update``: measured throughput, JSON out.
+"""``python -m decap_diff.bench physics|env|train|profile|update|packed``: measured throughput, JSON out.
 
 ``profile`` splits PPO iterations into phases (physics substeps, the env's torch side, actor, storage, returns,
 update, statistics) with a device sync around each, and reports seconds per iteration of each phase beside the
 unsynchronised iteration time measured in the same run (the syncs remove overlap, so the phases add up to more).
 ``update`` times one PPO update of each path (rsl-rl-lib's, sync-free, CUDA graph) on one stored rollout and
-reports how far their networks end apart.
+reports how far their networks end apart. ``packed`` times ``decap_diff.train`` runs (the overrides after ``--``)
+alone and ``--runs`` of them side by side (``decap_diff.sweep``), and how far the same seed ends apart.
 
 Every mode also measures raw physics on the same model and world count in the same run (the substeps alone,
 graph-captured, under fixed random torques) and reports ``ratio`` = measured / raw. Policy steps per second
@@ -185,8 +186,9 @@ def _positive_int(text: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m decap_diff.bench", description=__doc__.split("\n")[0])
-    parser.add_argument("mode", choices=("physics", "env", "train", "profile", "update"))
+    parser = argparse.ArgumentParser(prog="python -m decap_diff.bench", description=__doc__.split("\n")[0],
+                                     usage="%(prog)s MODE [options] [-- TRAIN_OVERRIDES (packed)]")
+    parser.add_argument("mode", choices=("physics", "env", "train", "profile", "update", "packed"))
     parser.add_argument("--robot", default="go1")
     parser.add_argument("--action-mode", default="decap_torque", choices=("position", "torque", "decap_torque"))
     parser.add_argument("--device", default="", help="cuda, cuda:N or cpu (default: CUDA when present)")
@@ -199,7 +201,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--update", default="auto", choices=PPO_UPDATES,
                         help="PPO update of train/profile (decap_diff.policies.update)")
     parser.add_argument("--json", default="", help="write the result here")
-    args = parser.parse_args(argv)
+    parser.add_argument("--runs", type=_positive_int, default=4, help="packed: runs side by side (4)")
+    parser.add_argument("--root", default="runs/bench_packed", help="packed: folder of the timed runs")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # packed: what follows `--` are decap_diff.train overrides
+    overrides = argv[argv.index("--") + 1:] if "--" in argv else []
+    args = parser.parse_args(argv[:argv.index("--")] if "--" in argv else argv)
+    if args.mode == "packed":
+        return _packed(args, overrides)
+    if overrides:
+        parser.error(f"train overrides {overrides} are for the packed mode only")
 
     import torch
     import warp as wp
@@ -231,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
         "mode": args.mode,
         "robot": args.robot,
         "action_mode": args.action_mode,
-        "device": torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else "cpu",
+        "device": _device_name(device),
         "worlds": args.worlds,
         "decimation": sim.decimation,
         "dt": sim.dt,
@@ -265,12 +276,37 @@ def main(argv: list[str] | None = None) -> int:
     from decap_diff.train import git_commit
 
     result["commit"] = git_commit()
+    _emit(result, args.json)
+    return 0
+
+
+def _packed(args, overrides: list[str]) -> int:
+    from pathlib import Path
+
+    from decap_diff.sweep import packed_benchmark
+    from decap_diff.train import git_commit
+
+    result = {"mode": "packed", "device": _device_name(), "commit": git_commit(),
+              **packed_benchmark(Path(args.root), args.runs, overrides)}
+    _emit(result, args.json)
+    return 0
+
+
+def _device_name(device: str = "") -> str:
+    import torch
+
+    from decap_diff.sim.model import resolve_device
+
+    device = device or resolve_device("")
+    return torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else "cpu"
+
+
+def _emit(result: dict, path: str) -> None:
     text = json.dumps(result, indent=2)
     print(text)
-    if args.json:
-        with open(args.json, "w") as f:
+    if path:
+        with open(path, "w") as f:
             f.write(text + "\n")
-    return 0
 
 
 if __name__ == "__main__":

@@ -103,11 +103,14 @@ def _sim_cfg(cfg: Config, scale: Scale, world_count: int | None = None):
 
 def _env_cfg(cfg: Config, mode: str, randomized: bool = True):
     """The run's env settings in action mode ``mode``; ``randomized=False`` drops the domain randomization (the
-    imitation data and the prior-free evaluation are recorded on the nominal robot)."""
+    imitation data and the prior-free evaluation are recorded on the nominal robot), as does a stage that
+    ``env.randomization.stages`` leaves out."""
     from dataclasses import replace
 
     from decap_diff.sim.randomization import RandomizationCfg
 
+    stage = "position" if mode == "position" else "torque"
+    randomized = randomized and stage in cfg.env.randomization.stages
     return replace(cfg.env, action_mode=mode, **({} if randomized else {"randomization": RandomizationCfg()}))
 
 

@@ -1,19 +1,19 @@
 """Shared machinery of the experiment runners: resumable training runs and their summaries.
 
 Each run is one ``python -m decap_diff.train`` subprocess in its own directory under the experiment's
-``runs/``; a run whose ``summary.json`` records a finished torque stage is skipped, so an experiment can be
-spread over several separate GPU sessions. ``--tiny`` shrinks every run to a CPU smoke test.
+``runs/`` (``decap_diff.sweep``: ``--pack K`` runs K at once); a run whose ``summary.json`` records its finished
+last stage is skipped, so an experiment can be spread over several separate GPU sessions. ``--tiny`` shrinks
+every run to a CPU smoke test.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import json
-import os
-import subprocess
 import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository, for a run from anywhere
 
 TINY = ["sim.world_count=2", "train.iterations=2", "train.collect.steps=10", "train.eval_steps=5",
         "train.ppo.num_steps_per_env=4", "train.learnable.worlds=2", "train.learnable.interval=1"]
@@ -27,35 +27,26 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--tiny", action="store_true", help="CPU smoke test: 2 worlds, 2 iterations per stage")
     p.add_argument("--shared", default="", help="start every torque stage from this finished run's position stage "
                    "and imitation data (default: train one under runs/)")
+    p.add_argument("--pack", type=int, default=1, help="training runs at once on the one machine (decap_diff.sweep)")
     p.add_argument("extra", nargs="*", help="extra Hydra overrides for every run")
     return p
 
 
-def finished(run_dir: Path) -> dict | None:
-    """The run's summary if its torque stage finished, else None."""
-    path = run_dir / "summary.json"
-    if not path.exists():
-        return None
-    summary = json.loads(path.read_text())
-    return summary if "torque" in summary.get("stages", {}) else None
+def train_all(runs: list[tuple[Path, list[str]]], tiny: bool, pack: int = 1) -> list[dict]:
+    """Run (or resume, or skip) training runs, ``pack`` at once (``decap_diff.sweep``); their summaries in order.
+
+    Each run is given as its folder and its overrides; its log is ``<run_dir>/train.log``.
+    """
+    from decap_diff.sweep import Job, run
+
+    jobs = [Job(run_dir, [*overrides, *(TINY if tiny else [])]) for run_dir, overrides in runs]
+    run(jobs, pack)
+    return [job.summary() for job in jobs]
 
 
 def train(run_dir: Path, overrides: list[str], tiny: bool) -> dict:
     """Run (or resume, or skip) one training run; returns its summary."""
-    done = finished(run_dir)
-    if done is not None:
-        print(f"skip {run_dir} (finished)", flush=True)
-        return done
-    cmd = [sys.executable, "-m", "decap_diff.train", *overrides, *(TINY if tiny else []),
-           f"hydra.run.dir={run_dir}"]
-    if (run_dir / "summary.json").exists() or (run_dir / "position").exists():
-        cmd.append("resume=true")
-    print("run:", " ".join(cmd[2:]), flush=True)
-    subprocess.run(cmd, check=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    summary = finished(run_dir)
-    if summary is None:
-        raise RuntimeError(f"{run_dir}: training ended without a torque-stage summary")
-    return summary
+    return train_all([(run_dir, overrides)], tiny)[0]
 
 
 def shared_stage(args: argparse.Namespace, out: Path, name: str, common: list[str]) -> list[str]:

@@ -39,6 +39,8 @@ def test_the_default_configuration_is_valid():
     ("env__episode_length_s", 0.0, "env.episode_length_s=0.0: must be > 0"),
     ("env__episode_length_s", 0.01, "shorter than one control step"),
     ("stage", "bogus", "stage='bogus': valid: position, collect, torque, all"),
+    ("env__randomization__stages", ["torq"], "env.randomization.stages: ['torq'] are not training stages"),
+    ("env__randomization__friction", (1.0, 0.5), "env.randomization.friction=[1.0, 0.5]: low must not exceed"),
 ])
 def test_a_bad_value_is_named_with_its_valid_range(key, value, message):
     with pytest.raises(ConfigError) as info:
@@ -97,3 +99,33 @@ def test_a_read_only_run_directory_fails_before_training(tmp_path):
         check_writable(tmp_path, Path("/proc"))
     check_writable(tmp_path)  # a writable folder passes and keeps no probe file
     assert not list(tmp_path.glob(".write_probe*"))
+
+
+def _composed(*overrides: str):
+    """The configuration ``python -m decap_diff.train OVERRIDES`` trains (Hydra compose, schema-typed)."""
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    from decap_diff.conf.schema import register
+
+    register()
+    with initialize_config_module("decap_diff.conf", version_base=None):
+        return OmegaConf.to_object(compose("config", overrides=list(overrides)))
+
+
+def test_go1_trains_its_torque_stage_on_the_randomized_robot_by_default():
+    from decap_diff.sim.randomization import is_identity
+    from decap_diff.train import _env_cfg
+
+    cfg = _composed("robot=go1")
+    r = cfg.env.randomization
+    assert list(r.friction) == [0.5, 1.25] and list(r.added_base_mass) == [-1.0, 3.0]  # the authors' set
+    assert r.obs_noise == {"joint_pos_rel": 0.01, "joint_vel": 1.5, "projected_gravity": 0.05}  # plus noise
+    assert not is_identity(_env_cfg(cfg, "decap_torque").randomization)
+    assert not is_identity(_env_cfg(cfg, "torque").randomization)
+    assert is_identity(_env_cfg(cfg, "position").randomization)  # the teacher: the nominal robot
+    assert is_identity(_env_cfg(cfg, "decap_torque", randomized=False).randomization)  # collection, evaluation
+    both = _composed("robot=go1", "env.randomization.stages=[position,torque]")
+    assert not is_identity(_env_cfg(both, "position").randomization)
+    for plain in (_composed("robot=go1", "randomization=none"), _composed("robot=go1_decap")):
+        assert is_identity(_env_cfg(plain, "decap_torque").randomization)

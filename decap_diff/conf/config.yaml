@@ -1,10 +1,10 @@
 defaults:
   - base_config
-  - robot: go1
   - rewards: shaped
   - prior: exponential
   - terrain: flat
   - randomization: none
+  - robot: go1  # after the groups that a robot's defaults may override
   - train: default
   - _self_
 

@@ -152,6 +152,8 @@ def validate(cfg: Config) -> None:
     """
     import math
 
+    from decap_diff.sim import randomization
+
     problems: list[str] = []
 
     def need(ok: bool, key: str, value, rule: str) -> None:
@@ -178,6 +180,7 @@ def validate(cfg: Config) -> None:
     positive("env.position_action_scale", env.position_action_scale)
     positive("env.torque_action_scale", env.torque_action_scale)
     need(env.imitation_scale >= 0, "env.imitation_scale", env.imitation_scale, "must be >= 0")
+    problems += randomization.check(env.randomization, env.policy_obs)
     at_least("train.iterations", train.iterations, 0, auto=True)
     at_least("train.save_interval", train.save_interval, 1, auto=True)
     at_least("train.log_interval", train.log_interval, 1)

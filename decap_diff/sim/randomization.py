@@ -13,7 +13,8 @@ What is drawn when, per world (uniform draws from the env's seeded generator, al
   unit (before its scale; legged_gym's ``noise_scales`` times ``noise_level``). The critic sees clean values.
 
 A range whose ends are equal to the identity (friction (0, 0): the spec's friction; mass (0, 0); factors (1, 1))
-changes nothing and draws nothing.
+changes nothing and draws nothing. ``stages`` names the training stages that see the randomized robot; the env
+itself ignores it (the trainer hands the other stages the nominal robot).
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ class RandomizationCfg:
         push_interval_s: Seconds between pushes; 0 never pushes.
         push_max_vel: Largest pushed base velocity per horizontal axis [m/s].
         obs_noise: Noise amplitude per policy observation term [the term's unit]; empty = no noise.
+        stages: Training stages (``position``, ``torque``) trained on the randomized robot; the others, the
+            imitation data and the prior-free evaluation use the nominal one.
     """
 
     friction: tuple[float, float] = (0.0, 0.0)
@@ -50,7 +53,11 @@ class RandomizationCfg:
     push_interval_s: float = 0.0
     push_max_vel: float = 0.0
     obs_noise: dict[str, float] = field(default_factory=dict)
+    stages: tuple[str, ...] = ("position", "torque")
 
+
+STAGES = ("position", "torque")
+"""The training stages ``RandomizationCfg.stages`` may name."""
 
 IDENTITY = {"friction": (0.0, 0.0), "added_base_mass": (0.0, 0.0), "motor_strength": (1.0, 1.0),
             "kp_factor": (1.0, 1.0), "kd_factor": (1.0, 1.0)}
@@ -89,6 +96,9 @@ def check(cfg: RandomizationCfg, obs_names) -> list[str]:
                         f"(valid: {', '.join(obs_names)})")
     if any(v < 0 for v in cfg.obs_noise.values()):
         problems.append("env.randomization.obs_noise: amplitudes must be >= 0")
+    stray = [s for s in cfg.stages if s not in STAGES]
+    if stray:
+        problems.append(f"env.randomization.stages: {stray} are not training stages (valid: {', '.join(STAGES)})")
     return problems
 
 

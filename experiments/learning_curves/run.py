@@ -17,7 +17,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import parser, shared_stage, torque_row, train, write_csv  # noqa: E402
+from common import parser, shared_stage, torque_row, train_all, write_csv  # noqa: E402
 from tb_curves import read_scalars  # noqa: E402
 
 METHODS = {"decap": "exponential", "imitation_only": "none"}
@@ -29,14 +29,13 @@ def main() -> int:
     out = Path(args.out) if args.out else Path(__file__).parent
     common = [f"robot={args.robot}", *args.extra]
     start = shared_stage(args, out, f"{args.robot}_shared", common)
-    finals, curves = [], {}
-    for method, prior in METHODS.items():
-        for seed in range(args.seeds):
-            run_dir = out / "runs" / f"{args.robot}_{method}_s{seed}"
-            summary = train(run_dir, [*common, "stage=torque", f"prior={prior}", f"train.seed={seed}", *start],
-                            args.tiny)
-            finals.append({"method": method, "seed": seed, **torque_row(summary)})
-            curves[(method, seed)] = read_scalars(run_dir).get("torque", {})
+    grid = [(method, prior, seed, out / "runs" / f"{args.robot}_{method}_s{seed}")
+            for method, prior in METHODS.items() for seed in range(args.seeds)]
+    summaries = train_all([(run_dir, [*common, "stage=torque", f"prior={prior}", f"train.seed={seed}", *start])
+                           for _, prior, seed, run_dir in grid], args.tiny, args.pack)
+    finals = [{"method": method, "seed": seed, **torque_row(summary)}
+              for (method, _, seed, _), summary in zip(grid, summaries, strict=True)]
+    curves = {(method, seed): read_scalars(run_dir).get("torque", {}) for method, _, seed, run_dir in grid}
     rows = []
     for method in METHODS:
         runs = [curves[(m, s)] for (m, s) in curves if m == method]

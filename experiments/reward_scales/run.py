@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import parser, shared_stage, torque_row, train, write_csv  # noqa: E402
+from common import parser, shared_stage, torque_row, train_all, write_csv  # noqa: E402
 
 SCALES = (0.1, 0.5, 1.0, 5.0, 10.0)
 PRIORS = ("exponential", "none")
@@ -35,14 +35,12 @@ def main() -> int:
     out = Path(args.out) if args.out else Path(__file__).parent
     common = [f"robot={args.robot}", *args.extra]
     start = shared_stage(args, out, "shared", common)
-    rows = []
-    for scale in scales:
-        for prior in PRIORS:
-            for seed in range(args.seeds):
-                run_dir = out / "runs" / f"{prior}_x{scale}_s{seed}"
-                summary = train(run_dir, [*common, "stage=torque", f"prior={prior}", f"env.imitation_scale={scale}",
-                                          f"train.seed={seed}", *start], args.tiny)
-                rows.append({"prior": prior, "imitation_scale": scale, "seed": seed, **torque_row(summary)})
+    grid = [(scale, prior, seed) for scale in scales for prior in PRIORS for seed in range(args.seeds)]
+    summaries = train_all([(out / "runs" / f"{prior}_x{scale}_s{seed}",
+                            [*common, "stage=torque", f"prior={prior}", f"env.imitation_scale={scale}",
+                             f"train.seed={seed}", *start]) for scale, prior, seed in grid], args.tiny, args.pack)
+    rows = [{"prior": prior, "imitation_scale": scale, "seed": seed, **torque_row(summary)}
+            for (scale, prior, seed), summary in zip(grid, summaries, strict=True)]
     write_csv(out / "results" / "reward_scales.csv", rows)
     plot(out / "results" / "reward_scales.csv", out / "results" / "reward_scales.png")
     print(f"wrote {out / 'results'}")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import parser, shared_stage, torque_row, train, write_csv  # noqa: E402
+from common import parser, shared_stage, torque_row, train_all, write_csv  # noqa: E402
 
 SCHEDULES = ("exponential", "adaptive", "learnable", "none")
 
@@ -42,14 +42,12 @@ def main() -> int:
     out = Path(args.out) if args.out else Path(__file__).parent
     common = [f"robot={args.robot}", *args.extra]
     start = shared_stage(args, out, "shared", common)
-    rows = []
-    for schedule in chosen:
-        for seed in range(args.seeds):
-            run_dir = out / "runs" / f"{schedule}_s{seed}"
-            summary = train(run_dir, [*common, "stage=torque", f"prior={schedule}", f"train.seed={seed}", *start],
-                            args.tiny)
-            rows.append({"schedule": schedule, "seed": seed, **torque_row(summary),
-                         "first_iteration_w_below_0.05": first_below(run_dir)})
+    grid = [(schedule, seed, out / "runs" / f"{schedule}_s{seed}") for schedule in chosen for seed in range(args.seeds)]
+    summaries = train_all([(run_dir, [*common, "stage=torque", f"prior={schedule}", f"train.seed={seed}", *start])
+                           for schedule, seed, run_dir in grid], args.tiny, args.pack)
+    rows = [{"schedule": schedule, "seed": seed, **torque_row(summary),
+             "first_iteration_w_below_0.05": first_below(run_dir)}
+            for (schedule, seed, run_dir), summary in zip(grid, summaries, strict=True)]
     write_csv(out / "results" / "schedules.csv", rows)
     plot(out / "results" / "schedules.csv", out / "results" / "schedules.png")
     print(f"wrote {out / 'results'}")

@@ -1,5 +1,10 @@
 # @package _global_
 # Unitree Go1, the real robot's figures (decap_diff/robots/go1.py). Gains, feet and pose live in the spec.
+# The torque stage trains on the randomized robot by default (the authors' Go1 domain randomization plus
+# legged_gym's observation noise): without it the DecAP torque policy fell 3/20 on flat ground in Drake, with it
+# 0/20 (experiments/results/go1_h100_switch/). randomization=none is the paper's pure setting.
+defaults:
+  - override /randomization: robust
 env:
   robot: go1
   position_action_scale: 0.25  # DecAP quadruped
@@ -11,3 +16,5 @@ env:
     resample_s: 10.0
   shaping:
     swing_height: 0.08  # foot-centre height of a swing [m] (unitree_rl_gym Go2); base height: the spec's 0.28 m
+  randomization:
+    stages: [torque]    # the position stage (the teacher) trains on the nominal robot
