@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from decap_diff.atomic import atomic_write
+from decap_diff.paths import ASSET_ROOT
 
 ARRAYS = ("q_ref", "base_height", "ee_pos_body", "foot_height", "cmd_lin_vel", "cmd_ang_vel")
 
@@ -166,7 +167,7 @@ def standing_reference(spec, steps: int, dt: float, trajectories: int = 1) -> Im
 DECAP_CSV_DT = 0.02
 """Control period of the authors' CSV [s]: one row per legged_gym policy step (the file has no time column)."""
 
-DECAP_GO1_CSV = Path(__file__).resolve().parents[1] / "assets/reference/decap_go1/imitation_data_go1_and_go2.csv"
+DECAP_GO1_CSV = ASSET_ROOT / "reference/decap_go1/imitation_data_go1_and_go2.csv"
 """The authors' Go1 reference gait, committed with its MIT license (``assets/reference/decap_go1/``)."""
 
 _DECAP_LEGS = ("FL", "FR", "RL", "RR")  # the CSV's legs 1-4
