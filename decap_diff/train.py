@@ -260,9 +260,10 @@ def collect(cfg: Config, scale: Scale, run_dir: Path, actor=None):
     return data
 
 
-def _schedule_hook(env, alg, cfg: Config, dist: DistInfo = SINGLE):
+def _schedule_hook(env, alg, cfg: Config, dist: DistInfo = SINGLE, evaluate=None):
     """Between-iteration feedback for the schedule: adaptive gets the tracking error, learnable its gradient
-    (under torchrun: the job's tracking error; the learnable schedule steps on rank 0, which broadcasts it)."""
+    (under torchrun: the job's tracking error; the learnable schedule steps on rank 0, which broadcasts it).
+    ``evaluate(actor)``, if given, runs after the iterations listed in ``train.eval_at`` (on rank 0)."""
     from decap_diff.priors import AdaptiveSchedule, LearnableSchedule
 
     schedule = env.schedule
@@ -271,6 +272,10 @@ def _schedule_hook(env, alg, cfg: Config, dist: DistInfo = SINGLE):
     def hook(it: int, stats: dict) -> dict:
         nonlocal updater
         extra = {"Prior/weight": env.prior_weight, "Prior/step": float(env.global_step)}
+        if evaluate is not None and it + 1 in cfg.train.eval_at and dist.is_main:
+            alg.eval_mode()
+            extra.update({f"Eval/{k}": float(v) for k, v in evaluate(it + 1, alg.actor).items()})
+            alg.train_mode()
         if isinstance(schedule, AdaptiveSchedule) and "Imitation/joint_rmse" in stats:
             schedule.observe(env.global_step, stats["Imitation/joint_rmse"])
         if isinstance(schedule, LearnableSchedule) and (it + 1) % cfg.train.learnable.interval == 0:
@@ -461,12 +466,25 @@ def _run_stages(cfg: Config, run_dir: Path, spec, dist, scale: Scale) -> dict:
         schedule = make_schedule(cfg.prior)
         env = LeggedEnv(_env_cfg(cfg, "decap_torque"), _sim_cfg(cfg, scale), reference=reference,
                         schedule=schedule, seed=cfg.train.seed + dist.rank)
+        evals_path = run_dir / "torque" / "eval_at.json"  # kept across a resume
+        evals = json.loads(evals_path.read_text()) if cfg.resume and evals_path.exists() else {}
+
+        def evaluate_at(iteration: int, actor) -> dict:
+            print(f"[eval] after torque iteration {iteration}", flush=True)
+            evals[str(iteration)] = evaluate_without_prior(cfg, scale, actor, reference,
+                                                           min(cfg.train.eval_steps, reference.length))
+            _write_json(evals_path, evals)
+            return {k: v for k, v in evals[str(iteration)].items() if k in ("falls_per_world", "joint_rmse")}
+
         out = _ppo_stage(cfg, scale, run_dir, "torque", env,
-                         make_hook=lambda alg: _schedule_hook(env, alg, cfg, dist))
+                         make_hook=lambda alg: _schedule_hook(env, alg, cfg, dist,
+                                                              evaluate_at if cfg.train.eval_steps > 0 else None))
         torque_alg = out["alg"]
         record = {**out["record"], "wall_s": time.time() - t0 + out["record"]["resumed_wall_s"],
                   "final_prior_weight": env.prior_weight,
                   "imitation_joint_rmse": out["record"]["final_stats"].get("Imitation/joint_rmse")}
+        if evals:
+            record["eval_without_prior_at"] = evals
         if dist.is_main and cfg.train.eval_steps > 0:
             torque_alg.eval_mode()
             record["eval_without_prior"] = evaluate_without_prior(cfg, scale, torque_alg.actor, reference,

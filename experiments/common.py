@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import sys
 from pathlib import Path
 
@@ -22,7 +23,7 @@ TINY = ["sim.world_count=2", "train.iterations=2", "train.collect.steps=10", "tr
 def parser(description: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--out", default="", help="experiment directory (default: next to run.py)")
-    p.add_argument("--robot", default="go1_decap")
+    p.add_argument("--robot", default="go1")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--tiny", action="store_true", help="CPU smoke test: 2 worlds, 2 iterations per stage")
     p.add_argument("--shared", default="", help="start every torque stage from this finished run's position stage "
@@ -81,6 +82,45 @@ def torque_row(summary: dict) -> dict:
         "torque_wall_s": torque.get("wall_s"),
         "device": summary.get("device"),
     }
+
+
+def card(device: str) -> str:
+    """A short folder name for a device: ``"NVIDIA H100 80GB HBM3"`` -> ``"h100"``, ``"cpu"`` -> ``"cpu"``."""
+    import re
+
+    text = device.lower()
+    match = re.search(r"\b(h100|h200|a100|a6000|l40s?|rtx ?\d{4}|\d{4})\b", text)
+    return (match.group(1) if match else re.sub(r"[^a-z0-9]+", "_", text).strip("_") or "unknown").replace(" ", "")
+
+
+def paper_row(summary: dict, run_dir: Path) -> dict:
+    """One run as the claims' ``results.json`` lists it (the torque stage; its settings from the run's config)."""
+    import yaml
+
+    config = yaml.safe_load((run_dir / "config.yaml").read_text())
+    torque = summary["stages"]["torque"]
+    return {"prior": config["prior"]["name"], "seed": config["train"]["seed"],
+            "imitation_scale": config["env"]["imitation_scale"], "world_count": summary.get("world_count"),
+            "iterations": torque.get("iterations"),
+            "imitation_joint_reward_final": torque.get("final_stats", {}).get("Episode_Reward/imitation_joint_pos_exp"),
+            "joint_rmse_final": torque.get("imitation_joint_rmse"),
+            "prior_free_falls_per_world": torque.get("eval_without_prior", {}).get("falls_per_world"),
+            "prior_free_at": torque.get("eval_without_prior_at", {}),  # train.eval_at's evaluations
+            "wall_s": torque.get("wall_s"), "run": str(run_dir)}
+
+
+def write_results(out: Path, runs: list[tuple[dict, Path]]) -> Path:
+    """``out/results/<card>/results.json``: the device, the commit and one :func:`paper_row` per (summary, run)."""
+    summaries = [summary for summary, _ in runs]
+    devices = sorted({s.get("device", "unknown") for s in summaries})
+    commits = sorted({s.get("git_commit", "unknown") for s in summaries})
+    path = out / "results" / card(devices[0]) / "results.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    result = {"device": devices[0] if len(devices) == 1 else devices,
+              "commit": commits[0] if len(commits) == 1 else commits,
+              "runs": [paper_row(summary, run_dir) for summary, run_dir in runs]}
+    path.write_text(json.dumps(result, indent=2) + "\n")
+    return path
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:

@@ -33,22 +33,33 @@ def _rows(path: Path) -> list[dict]:
 @pytest.fixture(scope="module")
 def curves(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("learning_curves")
-    _run("learning_curves", "--tiny", "--seeds", "1", "--out", str(out))
+    _run("learning_curves", "--tiny", "--seeds", "1", "--eval-at", "1", "--out", str(out))
     return out
 
 
 def test_learning_curves(curves):
-    finals = _rows(curves / "results" / "go1_decap_final.csv")
+    finals = _rows(curves / "results" / "go1_final.csv")
     assert sorted((r["method"], r["seed"]) for r in finals) == [("decap", "0"), ("imitation_only", "0")]
     weights = {r["method"]: float(r["final_prior_weight"]) for r in finals}
     assert weights["imitation_only"] == 0.0 and 0.0 < weights["decap"] <= 1.0
-    curve = _rows(curves / "results" / "go1_decap_curves.csv")
+    curve = _rows(curves / "results" / "go1_curves.csv")
     assert {r["method"] for r in curve} == {"decap", "imitation_only"}
-    assert (curves / "results" / "go1_decap_curves.png").stat().st_size > 0
+    assert (curves / "results" / "go1_curves.png").stat().st_size > 0
+    results = json.loads((curves / "results" / "cpu" / "results.json").read_text())
+    assert results["device"] == "cpu" and results["commit"]
+    by_prior = {run["prior"]: run for run in results["runs"]}
+    assert sorted(by_prior) == ["exponential", "none"]
+    for method, prior in (("decap", "exponential"), ("imitation_only", "none")):
+        final = next(r for r in finals if r["method"] == method)
+        run = by_prior[prior]
+        assert (run["seed"], run["imitation_scale"], run["world_count"], run["iterations"]) == (0, 1.0, 2, 2)
+        assert run["joint_rmse_final"] == pytest.approx(float(final["joint_rmse"]))
+        assert run["prior_free_falls_per_world"] == pytest.approx(float(final["eval_falls_per_world"]))
+        assert set(run["prior_free_at"]) == {"1"}  # --eval-at 1
 
 
 def test_schedules_and_reward_scales_reuse_the_shared_stage(curves, tmp_path):
-    shared = str(curves / "runs" / "go1_decap_shared")
+    shared = str(curves / "runs" / "go1_shared")
     _run("schedules", "--tiny", "--seeds", "1", "--schedules", "learnable,none", "--shared", shared,
          "--out", str(tmp_path / "schedules"))
     rows = _rows(tmp_path / "schedules" / "results" / "schedules.csv")
@@ -67,7 +78,7 @@ def test_shared_stage_must_exist(tmp_path):
 
 
 def test_speed_tabulates_a_finished_run(curves, tmp_path):
-    summary_path = curves / "runs" / "go1_decap_shared" / "summary.json"
+    summary_path = curves / "runs" / "go1_shared" / "summary.json"
     _run("speed", "--summary", str(summary_path), "--tag", "tiny", "--out", str(tmp_path))
     summary = json.loads(summary_path.read_text())
     rows = {r["stage"]: r for r in _rows(tmp_path / "results" / "tiny_speed.csv")}
@@ -80,7 +91,7 @@ def test_speed_tabulates_a_finished_run(curves, tmp_path):
 
 
 def test_gait_quality_runs_every_controller(curves, tmp_path):
-    policy = curves / "runs" / "go1_decap_shared" / "policy.pt"
+    policy = curves / "runs" / "go1_shared" / "policy.pt"
     _run("gait_quality", f"tiny={policy}", "--seconds", "3.2", "--device", "cpu", "--out", str(tmp_path))
     rows = _rows(tmp_path / "results" / "gait_quality.csv")
     assert {(r["controller"], r["command"]) for r in rows} == {

@@ -49,7 +49,8 @@ def _log(result) -> str:
 def run_dir(tmp_path_factory) -> Path:
     """One whole pipeline: 2 worlds, 2 PPO iterations per stage, 10 collection steps, 5 evaluation steps."""
     folder = tmp_path_factory.mktemp("train") / "run"
-    result = _train(folder, "stage=all", "train.iterations=2", "train.collect.steps=10", "train.eval_steps=5")
+    result = _train(folder, "stage=all", "train.iterations=2", "train.collect.steps=10", "train.eval_steps=5",
+                    "train.eval_at=[1]")
     assert result.returncode == 0, _log(result)
     return folder
 
@@ -83,6 +84,11 @@ def test_summary_has_the_documented_keys(summary, run_dir):
     # exponential schedule, 2 iterations x 4 steps = 8 policy steps: w = 0.99^(8/100)
     assert torque["final_prior_weight"] == pytest.approx(0.99 ** (8 / 100), rel=1e-6)
     assert summary["stages"]["collect"]["steps"] == 10
+    # train.eval_at=[1]: the prior-free evaluation after the first torque iteration too, as after the last
+    for evaluation in (torque["eval_without_prior_at"]["1"], torque["eval_without_prior"]):
+        assert (evaluation["worlds"], evaluation["steps"]) == (2, 5)
+        assert evaluation["falls_per_world"] in (0.0, 0.5, 1.0, 1.5, 2.0, 2.5)  # falls of 2 worlds in 5 steps
+    assert json.loads((run_dir / "torque" / "eval_at.json").read_text()) == torque["eval_without_prior_at"]
     from decap_diff.quality import CARD_KEYS
 
     assert set(summary["quality"]) == {"position", "torque"}, summary["quality"]  # both cards, no "error"
@@ -111,7 +117,8 @@ def test_tensorboard_logs_rewards_prior_and_fps(run_dir):
                      "Metrics/error_vel_xy"),
         "torque": ("Episode_Reward/imitation_joint_pos_exp", "Prior/weight", "Prior/share_of_torque",
                    "Perf/total_fps", "Policy/mean_std", "Loss/learning_rate", "Perf/collection_time",
-                   "Perf/learning_time", "Metrics/error_vel_yaw", "Episode_Termination/contact"),
+                   "Perf/learning_time", "Metrics/error_vel_yaw", "Episode_Termination/contact",
+                   "Eval/falls_per_world"),
     }
     for stage, tags in expected.items():
         present = set(runs[stage].Tags()["scalars"])

@@ -100,6 +100,9 @@ class TrainCfg:
             ``checkpoint.pt`` (0: none, -1: all).
         log_interval: Iterations between progress lines.
         eval_steps: Steps of the prior-free evaluation rollout after the torque stage (0 skips it).
+        eval_at: Torque-stage iterations after which the prior-free evaluation also runs (e.g. ``[800]``, where
+            the paper finds the prior negligible); each result goes into ``summary.json`` under
+            ``eval_without_prior_at`` and TensorBoard's ``Eval/*``.
         quality: After the torque stage, the gait quality cards of the exported bundle's position and torque
             controllers (``summary.json["quality"]``, :func:`decap_diff.quality.quality_card`: forward command at
             0.8 x the training |v_x|, 16 worlds on CUDA and 2 on a CPU, 2 s settling then 8 s measured); ``false``
@@ -112,6 +115,7 @@ class TrainCfg:
     keep_checkpoints: int = 5
     log_interval: int = 10
     eval_steps: int = 500
+    eval_at: list[int] = field(default_factory=list)
     quality: bool = True
     ppo: PPOCfg = field(default_factory=PPOCfg)
     collect: CollectCfg = field(default_factory=CollectCfg)
@@ -186,6 +190,7 @@ def validate(cfg: Config) -> None:
     at_least("train.log_interval", train.log_interval, 1)
     need(train.keep_checkpoints >= -1, "train.keep_checkpoints", train.keep_checkpoints, "must be >= 0, or -1 (all)")
     at_least("train.eval_steps", train.eval_steps, 0)
+    need(all(it >= 1 for it in train.eval_at), "train.eval_at", train.eval_at, "iterations must be >= 1")
     at_least("train.collect.steps", train.collect.steps, 0)
     need(train.collect.switch_s >= 0, "train.collect.switch_s", train.collect.switch_s, "must be >= 0 (0: no switch)")
     for key in ("lin_vel_x", "lin_vel_y", "ang_vel_z"):

@@ -1,12 +1,14 @@
 """Learning curves (the paper's Fig. 3 claim): DecAP + imitation vs imitation alone, identical rewards.
 
-    python experiments/learning_curves/run.py [--robot go1_decap] [--seeds 3] [--tiny] [extra overrides]
+    python experiments/learning_curves/run.py [--robot go1] [--pack K] [--seeds 3] [--eval-at 800] [--tiny] [extra]
 
 One shared position stage and imitation data set per robot (``runs/<robot>_shared``), then torque stages with
 ``prior=exponential`` and ``prior=none`` for every seed. Writes ``results/<robot>_curves.csv`` (per method and
 iteration: mean and standard deviation over seeds of the episode reward, the imitation joint-angle reward and the
 joint RMSE, plus w(t)), ``results/<robot>_final.csv`` (per run: the final figures, the imitation-angle reward at
-the end among them) and ``results/<robot>_curves.png`` (reward vs iteration, w(t) on a second axis).
+the end among them) and ``results/<robot>_curves.png`` (reward vs iteration, w(t) on a second axis). Every torque
+stage also runs the prior-free evaluation after iteration ``--eval-at`` (the paper: the prior is negligible by
+about 800), beside the one at its end; ``results/<card>/results.json`` lists both per run.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import parser, shared_stage, torque_row, train_all, write_csv  # noqa: E402
+from common import parser, shared_stage, torque_row, train_all, write_csv, write_results  # noqa: E402
 from tb_curves import read_scalars  # noqa: E402
 
 METHODS = {"decap": "exponential", "imitation_only": "none"}
@@ -25,13 +27,16 @@ CURVES = ("Train/mean_reward", "Episode_Reward/imitation_joint_pos_exp", "Imitat
 
 
 def main() -> int:
-    args = parser(__doc__.split("\n")[0]).parse_args()
+    p = parser(__doc__.split("\n")[0])
+    p.add_argument("--eval-at", type=int, default=800, help="torque iteration of the extra prior-free evaluation")
+    args = p.parse_args()
     out = Path(args.out) if args.out else Path(__file__).parent
     common = [f"robot={args.robot}", *args.extra]
     start = shared_stage(args, out, f"{args.robot}_shared", common)
     grid = [(method, prior, seed, out / "runs" / f"{args.robot}_{method}_s{seed}")
             for method, prior in METHODS.items() for seed in range(args.seeds)]
-    summaries = train_all([(run_dir, [*common, "stage=torque", f"prior={prior}", f"train.seed={seed}", *start])
+    summaries = train_all([(run_dir, [*common, "stage=torque", f"prior={prior}", f"train.seed={seed}",
+                                      f"train.eval_at=[{args.eval_at}]", *start])
                            for _, prior, seed, run_dir in grid], args.tiny, args.pack)
     finals = [{"method": method, "seed": seed, **torque_row(summary)}
               for (method, _, seed, _), summary in zip(grid, summaries, strict=True)]
@@ -50,6 +55,7 @@ def main() -> int:
             row["prior_weight"] = next((r[it]["Prior/weight"] for r in runs if it in r and "Prior/weight" in r[it]),
                                        "")
             rows.append(row)
+    print(f"wrote {write_results(out, [(s, g[-1]) for s, g in zip(summaries, grid, strict=True)])}")
     results = out / "results"
     write_csv(results / f"{args.robot}_curves.csv", rows)
     write_csv(results / f"{args.robot}_final.csv", finals)

@@ -1,6 +1,6 @@
 """Reward-scale study (the paper's Fig. 4): joint RMSE for imitation-reward scales, DecAP vs imitation alone.
 
-    python experiments/reward_scales/run.py [--robot go1_decap] [--seeds 3] [--tiny] [extra overrides]
+    python experiments/reward_scales/run.py [--robot go1] [--pack K] [--seeds 3] [--tiny] [extra overrides]
 
 Scales [0.1, 0.5, 1, 5, 10] x the nominal imitation weights (``env.imitation_scale``), each with
 ``prior=exponential`` and ``prior=none``, sharing one position stage and imitation data set. Writes
@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import parser, shared_stage, torque_row, train_all, write_csv  # noqa: E402
+from common import parser, shared_stage, torque_row, train_all, write_csv, write_results  # noqa: E402
 
 SCALES = (0.1, 0.5, 1.0, 5.0, 10.0)
 PRIORS = ("exponential", "none")
@@ -35,12 +35,14 @@ def main() -> int:
     out = Path(args.out) if args.out else Path(__file__).parent
     common = [f"robot={args.robot}", *args.extra]
     start = shared_stage(args, out, "shared", common)
-    grid = [(scale, prior, seed) for scale in scales for prior in PRIORS for seed in range(args.seeds)]
-    summaries = train_all([(out / "runs" / f"{prior}_x{scale}_s{seed}",
-                            [*common, "stage=torque", f"prior={prior}", f"env.imitation_scale={scale}",
-                             f"train.seed={seed}", *start]) for scale, prior, seed in grid], args.tiny, args.pack)
+    grid = [(scale, prior, seed, out / "runs" / f"{prior}_x{scale}_s{seed}")
+            for scale in scales for prior in PRIORS for seed in range(args.seeds)]
+    summaries = train_all([(run_dir, [*common, "stage=torque", f"prior={prior}", f"env.imitation_scale={scale}",
+                                      f"train.seed={seed}", *start]) for scale, prior, seed, run_dir in grid],
+                          args.tiny, args.pack)
     rows = [{"prior": prior, "imitation_scale": scale, "seed": seed, **torque_row(summary)}
-            for (scale, prior, seed), summary in zip(grid, summaries, strict=True)]
+            for (scale, prior, seed, _), summary in zip(grid, summaries, strict=True)]
+    print(f"wrote {write_results(out, [(s, g[-1]) for s, g in zip(summaries, grid, strict=True)])}")
     write_csv(out / "results" / "reward_scales.csv", rows)
     plot(out / "results" / "reward_scales.csv", out / "results" / "reward_scales.png")
     print(f"wrote {out / 'results'}")

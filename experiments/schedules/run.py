@@ -1,6 +1,6 @@
 """Schedule ablation (issue 5): exponential vs adaptive vs learnable vs none, same budget, Go1.
 
-    python experiments/schedules/run.py [--robot go1_decap] [--seeds 3] [--tiny] [extra overrides]
+    python experiments/schedules/run.py [--robot go1] [--pack K] [--seeds 3] [--tiny] [extra overrides]
 
 Every (schedule, seed) run shares one position stage and one imitation data set (trained once, in
 ``runs/shared``), so the torque stages differ only in the prior schedule. Writes ``results/schedules.csv`` (one
@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import parser, shared_stage, torque_row, train_all, write_csv  # noqa: E402
+from common import parser, shared_stage, torque_row, train_all, write_csv, write_results  # noqa: E402
 
 SCHEDULES = ("exponential", "adaptive", "learnable", "none")
 
@@ -48,6 +48,7 @@ def main() -> int:
     rows = [{"schedule": schedule, "seed": seed, **torque_row(summary),
              "first_iteration_w_below_0.05": first_below(run_dir)}
             for (schedule, seed, run_dir), summary in zip(grid, summaries, strict=True)]
+    print(f"wrote {write_results(out, [(s, g[-1]) for s, g in zip(summaries, grid, strict=True)])}")
     write_csv(out / "results" / "schedules.csv", rows)
     plot(out / "results" / "schedules.csv", out / "results" / "schedules.png")
     print(f"wrote {out / 'results'}")

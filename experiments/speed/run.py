@@ -1,6 +1,6 @@
 """Speed (the paper's wall-clock claim): each stage and the whole pipeline against the original's times.
 
-    python experiments/speed/run.py [--robot go1_decap] [--tiny] [extra overrides]
+    python experiments/speed/run.py [--robot go1] [--tiny] [extra overrides]
     python experiments/speed/run.py --summary RUN/summary.json [--bench BENCH.json] [--tag NAME]
 
 The first form runs (or, when finished, reuses) one full pipeline at the machine's default scale in
