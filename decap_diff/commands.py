@@ -1,13 +1,28 @@
 """Velocity command schedules of evaluation rollouts, shared by the Newton player and the Drake verification.
 
-A seed fixes the schedule, so a seed means the same commands in both simulators (``decap_diff.play`` and
-``verify/drake_rollout.py``). NumPy only: Drake-side code imports this without Warp.
+A rollout follows one of three schedules (:func:`rollout_schedule`), the same in both simulators
+(``decap_diff.play`` and ``verify/drake_rollout.py``, option ``--commands``):
+
+- by default the seeded forward, lateral, turn, stop schedule (:func:`command_schedule`): a seed fixes it;
+- ``constant:VX,VY,WZ``: one command held for the whole rollout (:func:`constant_schedule`);
+- ``FILE``: a YAML or JSON schedule of segments (:func:`load_schedule`)::
+
+      segments:                                   # or the list alone
+        - {duration_s: 3.0, vx: 0.4}              # v_x, v_y [m/s], ω_z [rad/s]; an omitted one is 0
+        - {duration_s: 2.0, vy: 0.2, name: left}  # name: optional label
+        - {duration_s: 3.0, wz: -0.5}
+
+  segments follow one another from t = 0; past the last, its command holds to the end of the rollout.
+
+NumPy only (yaml inside the file reader): Drake-side code imports this without Warp.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -78,6 +93,94 @@ def parse_constant_command(text: str) -> tuple[float, float, float]:
     if len(values) != 3 or not all(np.isfinite(values)):
         raise ValueError(f"commands must be 'constant:VX,VY,WZ' with three finite numbers, got {text!r}")
     return values  # type: ignore[return-value]
+
+
+SEGMENT_KEYS = ("duration_s", "vx", "vy", "wz", "name")
+"""Keys of one segment of a schedule file (``duration_s`` required)."""
+
+
+def load_schedule(path: str | Path) -> tuple[CommandSegment, ...]:
+    """The command schedule of a YAML or JSON file (see the module docstring), segments from t = 0.
+
+    Raises:
+        ValueError: Naming the file and the segment: unreadable, unknown keys, a duration that is not a positive
+            finite number, a command that is not finite.
+    """
+    from decap_diff.documents import read_document
+
+    raw = read_document(path, "command schedule")
+    if isinstance(raw, Mapping) and set(raw) == {"segments"}:
+        raw = raw["segments"]
+    if not isinstance(raw, list) or not raw:
+        raise ValueError(f"{path}: expected a non-empty list of segments (or {{segments: [...]}}) with keys "
+                         f"{list(SEGMENT_KEYS)}, got {type(raw).__name__}")
+    segments, start = [], 0.0
+    for i, item in enumerate(raw):
+        where = f"{path}: segment {i}"
+        if not isinstance(item, Mapping) or "duration_s" not in item or set(item) - set(SEGMENT_KEYS):
+            raise ValueError(f"{where} is {item!r:.80}, expected a mapping with duration_s and any of vx, vy, wz, name")
+        values = [item.get(key, 0.0) for key in SEGMENT_KEYS[:4]]
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values):
+            raise ValueError(f"{where}: duration_s, vx, vy and wz must be finite numbers, got {values}")
+        if not values[0] > 0:
+            raise ValueError(f"{where}: duration_s is {values[0]}, expected > 0 [s]")
+        end = start + float(values[0])
+        segments.append(CommandSegment(str(item.get("name", f"segment{i}")), start, end,
+                                       (float(values[1]), float(values[2]), float(values[3]))))
+        start = end
+    return tuple(segments)
+
+
+@dataclass(frozen=True)
+class CommandsOption:
+    """What ``--commands`` asks for: one command held, a fixed schedule from a file, or neither (the seeded schedule).
+
+    Attributes:
+        text: The option as given (passed on to a subprocess), ``None`` when not given.
+        constant: (v_x, v_y, ω_z) held for the whole rollout.
+        segments: The schedule of a file (:func:`load_schedule`).
+    """
+
+    text: str | None = None
+    constant: tuple[float, float, float] | None = None
+    segments: tuple[CommandSegment, ...] | None = None
+
+
+def parse_commands(text: str) -> CommandsOption:
+    """The ``--commands`` option: ``constant:VX,VY,WZ`` or a schedule file.
+
+    Raises:
+        ValueError: Naming the expected forms, or what is wrong in the file.
+    """
+    if text.startswith("constant:"):
+        return CommandsOption(text, constant=parse_constant_command(text))
+    if not Path(text).is_file():
+        raise ValueError(f"commands must be 'constant:VX,VY,WZ' or a schedule file (YAML/JSON), got {text!r}")
+    return CommandsOption(str(Path(text).resolve()), segments=load_schedule(text))
+
+
+def fixed_schedule(segments: Sequence[CommandSegment], duration: float) -> list[CommandSegment]:
+    """A schedule cut to ``[0, duration)``: segments from the end on are dropped, the last one ends at ``duration``
+    (held when the schedule is shorter)."""
+    kept = [segment for segment in segments if segment.start < duration] or [segments[0]]
+    return kept[:-1] + [replace(kept[-1], end=float(duration))]
+
+
+def rollout_schedule(seed: int, duration: float, command_range: Sequence[float] = DEFAULT_COMMAND_RANGE,
+                     constant: Sequence[float] | None = None, segments: Sequence[CommandSegment] | None = None,
+                     ) -> list[CommandSegment]:
+    """The schedule a rollout follows: ``constant`` held, else ``segments`` (:func:`fixed_schedule`), else the seeded
+    :func:`command_schedule` of ``seed`` within ``command_range``."""
+    if constant is not None:
+        return constant_schedule(duration, constant)
+    if segments is not None:
+        return fixed_schedule(segments, duration)
+    return command_schedule(seed, duration, command_range)
+
+
+def schedule_distance(schedule: Sequence[CommandSegment]) -> float:
+    """The planar distance the schedule's commands cover at full speed [m] (Σ |(v_x, v_y)| x segment length)."""
+    return float(sum(math.hypot(*s.command[:2]) * (s.end - s.start) for s in schedule))
 
 
 def command_at(schedule: Sequence[CommandSegment], t: float) -> np.ndarray:

@@ -104,31 +104,27 @@ def rollout(bundle, controller: str, commands: np.ndarray, seconds: float, devic
     """
     import torch
 
+    from decap_diff.deploy.controllers import Controller
     from decap_diff.metrics import collapse_height, roll_pitch_yaw
-    from decap_diff.play import REQUIRED_NETWORKS, PlayCfg, build_env, policy_observation
+    from decap_diff.play import NewtonSimulator, PlayCfg, as_policy, build_env
 
+    policy = as_policy(bundle)
     cfg = PlayCfg(duration=seconds, worlds=len(commands), seed=seed, device=device,
                   reset_joint_scale=reset_joint_scale, reset_base_vel=reset_base_vel)
-    env = build_env(bundle, controller, cfg)
+    env = build_env(policy, controller, cfg)
     spec, dev = env.spec, env.torch_device
-    to_env = [bundle.joint_names.index(n) for n in spec.joint_names]
-    networks = REQUIRED_NETWORKS[controller]
-    actors = {name: bundle.actor(name).to(dev) for name in networks}
-    own_last = {name: torch.zeros(env.num_envs, bundle.joint_count, device=dev) for name in networks[1:]}
-    env.set_commands(torch.as_tensor(commands, dtype=torch.float32, device=dev))
+    law = Controller(policy.to(dev), controller)
+    sim = NewtonSimulator(env, law.policy, law.pd_weight)
+    command = torch.as_tensor(commands, dtype=torch.float32, device=dev)
     min_height = collapse_height(spec)
     trace = {k: [] for k in ("base_height", "foot_height", "foot_contact", "joint_pos_rel", "lin_vel", "quat")}
-    steps = round(seconds / bundle.control_dt)
-    check_every = max(1, round(1.0 / bundle.control_dt))  # one host read a simulated second for the early stop
+    steps = round(seconds / policy.control_dt)
+    check_every = max(1, round(1.0 / policy.control_dt))  # one host read a simulated second for the early stop
     fallen = np.zeros(env.num_envs, dtype=bool)
     with torch.no_grad():
         for step in range(steps):
-            raw = {name: torch.clamp(actors[name](policy_observation(env, bundle, own_last.get(name))),
-                                     -bundle.action_clip, bundle.action_clip) for name in networks}
-            if controller == "assisted":
-                env.assist_target.copy_(bundle.action_command("position", raw["position"])[:, to_env])
-            own_last.update({name: raw[name] for name in own_last})
-            env.step(raw[networks[0]][:, to_env])
+            sim.apply(law.step({**sim.observe(), "commands": command}))
+            sim.advance()
             f = env.frame
             # the traces stay on the device until the end: a copy to the host every step waits for the GPU
             for key, value in (("base_height", f.base_height), ("foot_height", f.foot_height),

@@ -15,13 +15,14 @@ import numpy as np
 import pytest
 import torch
 
-from decap_diff.policies.bundle import Gains, NetworkSpec, ObsTerm, PolicyBundle, save_bundle
+from decap_diff.commands import training_command_range
+from decap_diff.deploy.controllers import Controller
+from decap_diff.deploy.policy import load_policy
+from decap_diff.policies.bundle import BundleError, Gains, NetworkSpec, ObsTerm, PolicyBundle, save_bundle
 from decap_diff.policies.networks import build_actor
 from decap_diff.robots import get_spec
 from decap_diff.robots.spec import link_poses, whole_body_com
-from verify.controllers import Controller
 from verify.drake_rollout import main
-from verify.policy import BundleError, load_policy, training_command_range
 from verify.rollout import (
     RolloutCfg,
     build_rollout_plant,
@@ -211,14 +212,14 @@ def test_training_command_range_comes_from_the_bundle_config():
 class _ContactProbe:
     """A rollout recorder that sums the ground's vertical force on the robot and the quasi-static joint torques."""
 
-    def start(self, twin, spec, terrain, policy, controller, schedule) -> None:
-        self.plant, self.world = twin.plant, twin.plant.world_body().index()
+    def begin(self, sim, controller, schedule, seed) -> None:
+        self.plant, self.world = sim.plant, sim.plant.world_body().index()
         self.force_z, self.height, self.torque, self.static_torque = [], [], [], []
 
-    def log_step(self, state, plant_context, command, torque) -> None:
+    def log_step(self, sim, controller, step) -> None:
         from pydrake.multibody.tree import JacobianWrtVariable
 
-        plant = self.plant
+        plant, plant_context, state, torque = self.plant, sim.plant_context, step, step.torque
         results = plant.get_contact_results_output_port().Eval(plant_context)
         force_z, generalized = 0.0, np.zeros(plant.num_velocities())
         for i in range(results.num_point_pair_contacts()):
@@ -239,7 +240,7 @@ class _ContactProbe:
         self.height.append(state.base_position[2])
         self.torque.append(torque)
 
-    def finish(self) -> None:
+    def end(self, controller) -> None:
         pass
 
 
@@ -578,7 +579,7 @@ def test_bad_joint_names_exit_2_from_the_command_line(tmp_path):
                     "notes: [*b, *b, *b, *b, *b, *b, *b, *b, *b]\n", "aliases"),
 ])
 def test_hostile_sidecars_are_one_line_errors(tmp_path, name, text, message):
-    from verify.policy import _read_sidecar
+    from decap_diff.deploy.sidecar import read_sidecar as _read_sidecar
 
     path = tmp_path / name
     path.write_text(text)
@@ -588,7 +589,8 @@ def test_hostile_sidecars_are_one_line_errors(tmp_path, name, text, message):
 
 
 def test_an_oversized_sidecar_is_refused(tmp_path):
-    from verify.policy import SIDECAR_MAX_BYTES, _read_sidecar
+    from decap_diff.deploy.sidecar import SIDECAR_MAX_BYTES
+    from decap_diff.deploy.sidecar import read_sidecar as _read_sidecar
 
     path = tmp_path / "policy.yaml"
     path.write_text("notes: " + "x" * SIDECAR_MAX_BYTES)
@@ -619,7 +621,7 @@ def test_a_network_that_never_returns_is_refused_at_load(small, monkeypatch):
     import dataclasses
     import threading
 
-    import verify.policy as vp
+    import decap_diff.deploy.policy as vp
 
     release = threading.Event()
     network = small.networks["torque"]

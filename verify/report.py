@@ -14,21 +14,20 @@
 
 from __future__ import annotations
 
-import json
-import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from decap_diff.deploy.loop import RolloutRecord
+from decap_diff.deploy.report import write_json
 from decap_diff.metrics import AGGREGATE_FIELDS, aggregate, format_outcomes  # noqa: F401  (AGGREGATE_FIELDS re-exported)
-from verify.rollout import RolloutResult
 
 FORMAT = "decap_diff.drake_report"
 VERSION = 1
 
-def performance(results: Sequence[RolloutResult], wall_s: float | None, jobs: int) -> dict[str, Any]:
+def performance(results: Sequence[RolloutRecord], wall_s: float | None, jobs: int) -> dict[str, Any]:
     """CPU cost figures: per rollout and per 10 s of simulated time (simulation only, and with the plant build)."""
     sim_time = np.array([r.timing["sim_time_s"] for r in results])
     sim_cpu = np.array([r.timing["sim_cpu_s"] for r in results])
@@ -50,7 +49,7 @@ def performance(results: Sequence[RolloutResult], wall_s: float | None, jobs: in
     return out
 
 
-def build_report(results: Sequence[RolloutResult], policy_summary: Mapping[str, Any], settings: Mapping[str, Any],
+def build_report(results: Sequence[RolloutRecord], policy_summary: Mapping[str, Any], settings: Mapping[str, Any],
                  perf: Mapping[str, Any]) -> dict[str, Any]:
     """The ``report.json`` document (see the module docstring)."""
     terrains: dict[str, Any] = {}
@@ -79,19 +78,6 @@ def build_report(results: Sequence[RolloutResult], policy_summary: Mapping[str, 
     }
 
 
-def _json_safe(value: Any) -> Any:
-    """NaN/inf -> None and numpy scalars -> Python, so the file is strict JSON."""
-    if isinstance(value, Mapping):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def _fmt(value: Any, digits: int = 3) -> str:
     if value is None:
         return "–"
@@ -115,6 +101,9 @@ def markdown(report: Mapping[str, Any]) -> str:
         f"(level 0 flat, otherwise `{settings['terrain_kind']}`, {settings['terrain_side']} m square)",
         (f"- commands: one command {tuple(settings['constant_command'])} held for the whole rollout"
          if settings.get("constant_command") else
+         "- commands: the schedule of --commands FILE (" + "; ".join(
+             f"{s['start']:g}-{s['end']:g} s {tuple(s['command'])}" for s in settings["command_file"]) + ")"
+         if settings.get("command_file") else
          f"- commands: forward, lateral, turn, stop segments, seeded magnitudes of 0.6-1.0 x the range (|v_x|, |v_y|, "
          f"|ω_z|) <= {tuple(settings['command_range'])} ({settings['command_range_source']})")
         + "; a fall is a termination-link contact, |roll| or "
@@ -231,7 +220,7 @@ def write_report(out_dir: str | Path, report: Mapping[str, Any]) -> dict[str, Pa
     out.mkdir(parents=True, exist_ok=True)
     paths = {"json": out / "report.json", "md": out / "report.md", "fall_rate": out / "fall_rate.png",
              "attitude": out / "attitude.png"}
-    paths["json"].write_text(json.dumps(_json_safe(report), indent=1, allow_nan=False) + "\n")
+    write_json(paths["json"], report)
     paths["md"].write_text(markdown(report))
     plot_fall_rate(report, paths["fall_rate"])
     plot_attitude(report, paths["attitude"])

@@ -1,12 +1,15 @@
-"""Drake rollouts of a deployable policy: one controller, one roughness level, one seed; metrics and sweeps.
+"""The Drake backend of the deployment loop: a policy's rollouts in a Drake twin of its robot, and sweeps of them.
 
-A rollout builds its own plant (the robot's SDF twin, point contact, SAP, the controller's PD gains and the
-torque limits set before ``Finalize``), spawns the robot standing above the local ground, and runs a plain Python
-loop at the control rate: read the state, build the observation, run the networks, fix the actuation and desired
-state input ports, ``Simulator.AdvanceTo`` the next control time (Drake's joint PD acts at every physics step).
+:class:`DrakeSimulator` implements :class:`decap_diff.deploy.loop.Simulator` for one world: its own plant (the
+robot's SDF twin, point contact, SAP, the controller's PD gains and the torque limits set before ``Finalize``), the
+robot standing above the local ground, and per control period: fix the actuation (τ_ff) and desired state (q*, 0)
+input ports, ``Simulator.AdvanceTo`` the next control time (Drake's joint PD acts at every physics step), read the
+state. :func:`run_rollout` runs one controller, roughness level and seed through
+:func:`decap_diff.deploy.loop.run_rollouts` (the loop the Newton player runs too); :func:`run_sweep` runs many in
+worker processes.
 
 Joints are mapped by name: the policy's joint order is translated to the plant's position, velocity and actuator
-indices once, and every array a controller sees or returns is in the policy's order.
+indices once, and every array the loop sees or hands over is in the policy's order.
 
 Conventions of the samples (one per control period, taken at its end):
 - base velocities are expressed in the base frame; roll/pitch/yaw are Drake's ``RollPitchYaw`` (extrinsic X-Y-Z);
@@ -14,9 +17,8 @@ Conventions of the samples (one per control period, taken at its end):
 - a fall ends the rollout: a termination link (the spec's ``termination_links``) touches the ground, |roll| or
   |pitch| exceeds ``max_tilt``, or the base is less than ``min_base_height`` above the ground under it.
 
-Commands and metrics come from :mod:`decap_diff.commands` and :mod:`decap_diff.metrics` (shared with the Newton
-player, so both simulators use one definition). Imports pydrake, numpy, torch and
-decap_diff.{commands,metrics,policies,robots,terrain} only (never Warp, Newton or decap_diff.sim).
+Imports pydrake, numpy, torch and decap_diff.{commands,deploy,metrics,policies,robots,terrain} only (never Warp,
+Newton or decap_diff.sim).
 """
 
 from __future__ import annotations
@@ -28,31 +30,52 @@ import multiprocessing
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from decap_diff.commands import (  # noqa: F401
+from decap_diff.commands import (  # noqa: F401  (command_schedule re-exported)
     DEFAULT_COMMAND_RANGE,
     CommandSegment,
-    command_at,
     command_schedule,
-    constant_schedule,
+    rollout_schedule,
+    schedule_distance,
 )
-from decap_diff.metrics import RolloutSamples as _Samples
-from decap_diff.metrics import collapse_height, rollout_metrics
-from decap_diff.metrics import fall_reason as _shared_fall_reason
+from decap_diff.deploy.controllers import Controller, ControllerKind, JointCommand
+from decap_diff.deploy.loop import (
+    Contacts,
+    Measurement,
+    RolloutRecord,
+    run_rollouts,
+    schedule_record,
+    terrain_record,
+    trace_of,
+)
+from decap_diff.deploy.policy import (
+    DeployPolicy,
+    PolicyError,
+    PolicySource,
+    joint_permutation,
+    load_policy,
+    require_terms,
+)
+from decap_diff.metrics import collapse_height
 from decap_diff.robots import get_spec
-from decap_diff.robots.spec import RobotSpec, nominal_base_height
+from decap_diff.robots.spec import RobotSpec
 from decap_diff.terrain import Terrain, TerrainCfg, generate
-from verify.controllers import Controller, ControllerKind
-from verify.policy import DeployPolicy, PolicyError, PolicySource, joint_permutation, load_policy
 
 log = logging.getLogger(__name__)
 
 GRAVITY_DIRECTION = np.array([0.0, 0.0, -1.0])
 """Unit gravity direction in the world frame."""
+
+OBSERVABLE = ("projected_gravity", "base_lin_vel", "base_ang_vel", "commands", "joint_pos_rel", "joint_vel",
+              "last_action")
+"""Observation terms a Drake rollout builds (``commands`` and ``last_action`` come from the controller)."""
+
+RolloutResult = RolloutRecord
+"""One Drake rollout's record (``simulator`` ``"drake"``; ``timing`` holds CPU and wall seconds)."""
 
 
 @dataclass
@@ -63,18 +86,20 @@ class RolloutCfg:
         duration: Rollout length [s].
         dt: Drake physics step [s]; the policy's control_dt must be an integer multiple of it.
         terrain_kind: Rough terrain kind for levels >= 1 (``decap_diff.terrain.KINDS``); level 0 is flat.
-        terrain_size: Terrain grid side [m]; ``None``: 2 x (1 m + the distance one quarter-length segment at
-            full speed covers), rounded up to whole cells.
+        terrain_size: Terrain grid side [m]; ``None``: 2 x (1 m + the distance the commands cover: one
+            quarter-length segment at full speed for the seeded schedule, the whole fixed schedule otherwise), rounded
+            up to whole cells.
         terrain_cell: Terrain column width [m].
-        command_range: Largest commanded |v_x| [m/s], |v_y| [m/s], |ω_z| [rad/s]: the training ranges (defaults:
-            decap_diff's env commands ±0.5 m/s, ±0.5 rad/s and its imitation grid's ±0.25 m/s lateral; see
-            :func:`verify.policy.training_command_range`).
+        command_range: Largest commanded |v_x| [m/s], |v_y| [m/s], |ω_z| [rad/s] of the seeded schedule: the
+            training ranges (defaults: decap_diff's env commands ±0.5 m/s, ±0.5 rad/s and its imitation grid's
+            ±0.25 m/s lateral; see :func:`decap_diff.commands.training_command_range`).
         max_tilt: Roll or pitch beyond this is a fall [rad].
         min_base_height: Base height above the ground under it below which the robot has fallen [m]; ``None``:
             where the level base's collision shapes reach the ground (:func:`decap_diff.metrics.collapse_height`).
         keep_trace: Keep the per-step traces (time, attitude, velocities, commands) in the result.
         constant_command: Hold this (v_x, v_y, ω_z) for the whole rollout instead of the seeded forward, lateral,
             turn, stop schedule; None keeps the schedule.
+        command_segments: Follow this fixed schedule (``--commands FILE``) instead of the seeded one.
     """
 
     duration: float = 10.0
@@ -87,6 +112,7 @@ class RolloutCfg:
     min_base_height: float | None = None
     keep_trace: bool = False
     constant_command: tuple[float, float, float] | None = None
+    command_segments: tuple[CommandSegment, ...] | None = None
 
     def base_height_threshold(self, spec: RobotSpec) -> float:
         """Base height above the ground below which the robot has fallen [m] (see ``min_base_height``)."""
@@ -94,12 +120,16 @@ class RolloutCfg:
             return self.min_base_height
         return collapse_height(spec)
 
+    def schedule(self, seed: int) -> list[CommandSegment]:
+        """The command schedule of a rollout of ``seed`` (:func:`decap_diff.commands.rollout_schedule`)."""
+        return rollout_schedule(seed, self.duration, self.command_range, self.constant_command, self.command_segments)
+
     def terrain_side(self) -> float:
         """Side of the square terrain grid [m] (see ``terrain_size``)."""
         if self.terrain_size is not None:
             side = self.terrain_size
-        elif self.constant_command is not None:  # the whole rollout at one speed, in any direction from the spawn
-            side = 2.0 * (1.0 + math.hypot(*self.constant_command[:2]) * self.duration)
+        elif self.constant_command is not None or self.command_segments is not None:  # in any direction
+            side = 2.0 * (1.0 + schedule_distance(self.schedule(0)))
         else:
             side = 2.0 * (1.0 + 0.25 * max(self.command_range[:2]) * self.duration)
         cells = math.ceil(side / (2.0 * self.terrain_cell) - 1e-9) * 2
@@ -193,18 +223,6 @@ def read_robot_state(plant, plant_context, base_body, q_index: np.ndarray, v_ind
     )
 
 
-def observation_terms(state: RobotState, command: np.ndarray, default_joint_pos: np.ndarray) -> dict[str, np.ndarray]:
-    """Raw observation terms (every name of :data:`verify.policy.OBS_TERMS` but ``last_action``)."""
-    return {
-        "projected_gravity": state.projected_gravity,
-        "base_lin_vel": state.base_lin_vel,
-        "base_ang_vel": state.base_ang_vel,
-        "commands": command,
-        "joint_pos_rel": state.joint_pos - default_joint_pos,
-        "joint_vel": state.joint_vel,
-    }
-
-
 # --------------------------------------------------------------------------------------------------- plant
 
 
@@ -289,170 +307,120 @@ def build_rollout_plant(policy: DeployPolicy, controller: Controller, terrain: T
     return RolloutPlant(twin, spec, twin.q_index[permutation], twin.v_index[permutation], input_index, limits)
 
 
-# --------------------------------------------------------------------------------------------------- rollout
+# --------------------------------------------------------------------------------------------------- simulator
 
 
-@dataclass
-class RolloutResult:
-    """One rollout's outcome.
-
-    Attributes:
-        controller: Controller name.
-        level: Roughness level.
-        seed: Seed (terrain and commands).
-        metrics: Plain-data metrics (see :func:`rollout_metrics`); deterministic for a seed.
-        terrain: The terrain record (``Terrain.to_dict``).
-        commands: The command schedule, plain data.
-        timing: CPU and wall seconds (build, simulation), steps; not part of the deterministic metrics.
-        trace: Per-step traces (with ``RolloutCfg.keep_trace``), plain lists.
-    """
-
-    controller: str
-    level: int
-    seed: int
-    metrics: dict[str, Any]
-    terrain: dict[str, Any]
-    commands: list[dict[str, Any]]
-    timing: dict[str, float]
-    trace: dict[str, list] | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain-data form, as report.json stores it."""
-        return asdict(self)
-
-
-def run_rollout(policy: DeployPolicy, controller: ControllerKind | str, level: int, seed: int,
-                cfg: RolloutCfg | None = None, recorder: Any = None) -> RolloutResult:
-    """Simulate one controller of ``policy`` on the level-``level`` ground of ``seed`` for ``cfg.duration``.
+class DrakeSimulator:
+    """One world of the Drake twin under one controller (:class:`decap_diff.deploy.loop.Simulator`).
 
     Args:
-        policy: The policy (checked by :func:`verify.policy.load_policy`).
-        controller: ``position``, ``torque`` or ``assisted``.
-        level: Roughness level (0 = flat).
-        seed: Terrain and command seed.
-        cfg: Rollout settings.
-        recorder: Optional :class:`verify.recording.RerunRecorder` (or anything with ``start`` / ``log_step`` /
-            ``finish``) fed every control period.
-
-    Returns:
-        The metrics, records and timing.
+        policy: The policy (checked by :func:`decap_diff.deploy.policy.load_policy`).
+        controller: The controller whose gains the plant gets.
+        terrain: The ground.
+        dt: Drake physics step [s]; the policy's control_dt is an integer multiple of it.
 
     Raises:
-        PolicyError: If the policy does not fit the plant or the time steps do not divide.
+        PolicyError: If the policy does not fit the plant, observes what Drake does not build, or the time steps do
+            not divide.
     """
-    from pydrake.systems.analysis import Simulator
 
-    cfg = cfg or RolloutCfg()
-    cpu_start, wall_start = time.process_time(), time.perf_counter()
-    law = Controller(policy, controller)
-    decimation = policy.control_dt / cfg.dt
-    if abs(decimation - round(decimation)) > 1e-6 or round(decimation) < 1:
-        raise PolicyError(f"{policy.source}: control_dt {policy.control_dt} s is not an integer multiple of the "
-                          f"Drake step dt {cfg.dt} s")
-    terrain = rollout_terrain(level, seed, cfg)
-    built = build_rollout_plant(policy, law, terrain, cfg.dt)
-    spec, twin = built.spec, built.twin
-    plant = twin.plant
-    context = twin.diagram.CreateDefaultContext()
-    plant_context = plant.GetMyMutableContextFromRoot(context)
+    world_count = 1
 
-    from verify.drake_plant import set_standing_state
+    def __init__(self, policy: DeployPolicy, controller: Controller, terrain: Terrain, dt: float) -> None:
+        from pydrake.systems.analysis import Simulator
 
-    joint_pos = np.zeros(spec.dof_count)
-    joint_pos[joint_permutation(policy.joint_names, twin.joint_names)] = policy.default_joint_pos
-    ground = float(terrain.spawn_height(0.0, 0.0))
-    set_standing_state(twin, spec, context, height=ground + spec.spawn_height, joint_pos=joint_pos)
+        from verify.drake_plant import set_standing_state
 
-    count = policy.joint_count
-    actuation = np.zeros(count)
-    desired = np.zeros(2 * count)
-    actuation_value = plant.get_actuation_input_port(twin.robot).FixValue(plant_context, actuation)
-    desired_value = plant.get_desired_state_input_port(twin.robot).FixValue(plant_context, desired)
-    net_actuation_port = plant.get_net_actuation_output_port(twin.robot)
-    contact_port = plant.get_contact_results_output_port()
-    simulator = Simulator(twin.diagram, context)
-    simulator.Initialize()
+        decimation = policy.control_dt / dt
+        if abs(decimation - round(decimation)) > 1e-6 or round(decimation) < 1:
+            raise PolicyError(f"{policy.source}: control_dt {policy.control_dt} s is not an integer multiple of the "
+                              f"Drake step dt {dt} s")
+        require_terms(policy, OBSERVABLE, "Drake")
+        self.policy, self.terrain, self.decimation = policy, terrain, round(decimation)
+        self.built = built = build_rollout_plant(policy, controller, terrain, dt)
+        self.spec, self.twin = built.spec, built.twin
+        self.joint_names = list(policy.joint_names)
+        self.torque_limits = built.torque_limits
+        plant, twin = self.twin.plant, self.twin
+        self.plant = plant
+        self.context = twin.diagram.CreateDefaultContext()
+        self.plant_context = plant.GetMyMutableContextFromRoot(self.context)
+        joint_pos = np.zeros(self.spec.dof_count)
+        joint_pos[joint_permutation(policy.joint_names, twin.joint_names)] = policy.default_joint_pos
+        ground = float(terrain.spawn_height(0.0, 0.0))
+        set_standing_state(twin, self.spec, self.context, height=ground + self.spec.spawn_height, joint_pos=joint_pos)
 
-    base = plant.GetBodyByName(spec.base, twin.robot)
-    foot_bodies = [int(plant.GetBodyByName(name, twin.robot).index()) for name in spec.feet]
-    termination = {int(plant.GetBodyByName(name, twin.robot).index()): name for name in spec.termination_links}
-    world = int(plant.world_body().index())
-    min_height = cfg.base_height_threshold(spec)
-    schedule = (constant_schedule(cfg.duration, cfg.constant_command) if cfg.constant_command is not None
-                else command_schedule(seed, cfg.duration, cfg.command_range))
-    if recorder is not None:
-        recorder.start(twin, spec, terrain, policy, law.kind.value, schedule)
-    cpu_built = time.process_time()
+        count = policy.joint_count
+        self.actuation, self.desired = np.zeros(count), np.zeros(2 * count)
+        self.actuation_value = plant.get_actuation_input_port(twin.robot).FixValue(self.plant_context, self.actuation)
+        self.desired_value = plant.get_desired_state_input_port(twin.robot).FixValue(self.plant_context, self.desired)
+        self.net_actuation_port = plant.get_net_actuation_output_port(twin.robot)
+        self.contact_port = plant.get_contact_results_output_port()
+        self.simulator = Simulator(twin.diagram, self.context)
+        self.simulator.Initialize()
+        self.base = plant.GetBodyByName(self.spec.base, twin.robot)
+        self.bodies = [(link.name, plant.GetBodyByName(link.name, twin.robot)) for link in self.spec.links]
+        self.feet = [int(plant.GetBodyByName(name, twin.robot).index()) for name in self.spec.feet]
+        self.termination = [int(plant.GetBodyByName(name, twin.robot).index()) for name in self.spec.termination_links]
+        self.world = int(plant.world_body().index())
+        self.steps = 0
+        self.state = self._read()
 
-    samples = _Samples()
-    law.reset()
-    state = read_robot_state(plant, plant_context, base, built.q_index, built.v_index)
-    steps = round(cfg.duration / policy.control_dt)
-    fall_reason, fall_time = None, None
-    for k in range(steps):
-        t = k * policy.control_dt
-        command = command_at(schedule, t)
-        joint_command = law.step(observation_terms(state, command, policy.default_joint_pos))
-        if not (np.all(np.isfinite(joint_command.feedforward)) and np.all(np.isfinite(joint_command.target))):
-            # the network's output, not the physics, went non-finite: end this rollout, not the sweep
-            fall_reason, fall_time = "policy_nonfinite", t
-            break
-        actuation[built.input_index] = joint_command.feedforward
-        desired[built.input_index] = joint_command.target
-        desired[count + built.input_index] = joint_command.target_vel
-        actuation_value.GetMutableData().get_mutable_value().SetFromVector(actuation)
-        desired_value.GetMutableData().get_mutable_value().SetFromVector(desired)
-        simulator.AdvanceTo((k + 1) * policy.control_dt)
+    def _read(self) -> RobotState:
+        return read_robot_state(self.plant, self.plant_context, self.base, self.built.q_index, self.built.v_index)
 
-        state = read_robot_state(plant, plant_context, base, built.q_index, built.v_index)
-        torque = np.asarray(net_actuation_port.Eval(plant_context))[built.input_index]
-        touching = _ground_contacts(contact_port.Eval(plant_context), world)
-        rpy = state.roll_pitch_yaw
-        height = float(state.base_position[2] - terrain.height_at(state.base_position[0], state.base_position[1]))
-        samples.time.append(state.time)
-        samples.rpy.append(rpy)
-        samples.lin_vel.append(state.base_lin_vel)
-        samples.ang_vel.append(state.base_ang_vel)
-        samples.command.append(command)
-        samples.torque.append(torque)
-        samples.joint_vel.append(state.joint_vel)
-        samples.feet.append(np.array([b in touching for b in foot_bodies]))
-        samples.height.append(height)
-        samples.position.append(state.base_position)
-        if recorder is not None:
-            recorder.log_step(state, plant_context, command, torque)
+    def observe(self) -> dict[str, np.ndarray]:
+        """The raw terms of :data:`OBSERVABLE` but the controller's, shape (1, dim)."""
+        state = self.state
+        return {
+            "projected_gravity": state.projected_gravity[None],
+            "base_lin_vel": state.base_lin_vel[None],
+            "base_ang_vel": state.base_ang_vel[None],
+            "joint_pos_rel": (state.joint_pos - self.policy.default_joint_pos)[None],
+            "joint_vel": state.joint_vel[None],
+        }
 
-        fall_reason = _fall_reason(state, rpy, height, touching, termination, cfg.max_tilt, min_height)
-        if fall_reason is not None:
-            fall_time = state.time
-            break
-    if recorder is not None:
-        recorder.finish()
-    cpu_end, wall_end = time.process_time(), time.perf_counter()
+    def apply(self, command: JointCommand) -> None:
+        """Fix τ_ff and the desired state (q*, 0) on the robot's input ports."""
+        count = self.policy.joint_count
+        index = self.built.input_index
+        self.actuation[index] = command.feedforward[0]
+        self.desired[index] = command.target[0]
+        self.desired[count + index] = 0.0
+        self.actuation_value.GetMutableData().get_mutable_value().SetFromVector(self.actuation)
+        self.desired_value.GetMutableData().get_mutable_value().SetFromVector(self.desired)
 
-    metrics = rollout_metrics(samples, built.torque_limits, spec.feet, fall_reason, fall_time, cfg.duration,
-                              nominal_base_height(spec))
-    timing = {"cpu_s": cpu_end - cpu_start, "build_cpu_s": cpu_built - cpu_start, "sim_cpu_s": cpu_end - cpu_built,
-              "wall_s": wall_end - wall_start, "control_steps": len(samples.time),
-              "physics_steps": len(samples.time) * round(decimation),
-              "sim_time_s": samples.time[-1] if samples.time else 0.0}
-    trace = None
-    if cfg.keep_trace:
-        trace = {"time": samples.time, "roll": [float(r[0]) for r in samples.rpy],
-                 "pitch": [float(r[1]) for r in samples.rpy], "height": samples.height,
-                 "lin_vel": [v[:2].tolist() for v in samples.lin_vel],
-                 "yaw_rate": [float(w[2]) for w in samples.ang_vel],
-                 "command": [c.tolist() for c in samples.command]}
-    return RolloutResult(
-        controller=law.kind.value,
-        level=int(level),
-        seed=int(seed),
-        metrics=metrics,
-        terrain={**terrain.to_dict(), "boxes": int(len(terrain.boxes()[0]))},
-        commands=[asdict(segment) for segment in schedule],
-        timing=timing,
-        trace=trace,
-    )
+    def advance(self) -> None:
+        """``AdvanceTo`` the next control time."""
+        self.steps += 1
+        self.simulator.AdvanceTo(self.steps * self.policy.control_dt)
+        self.state = self._read()
+
+    def measure(self) -> Measurement:
+        """The state at the end of the last control period (Drake's net actuation as the torques)."""
+        state = self.state
+        torque = np.asarray(self.net_actuation_port.Eval(self.plant_context))[self.built.input_index]
+        x, y = state.base_position[0], state.base_position[1]
+        height = float(state.base_position[2] - self.terrain.height_at(x, y))
+        return Measurement(time=state.time, base_position=state.base_position[None], rpy=state.roll_pitch_yaw[None],
+                           lin_vel=state.base_lin_vel[None], ang_vel=state.base_ang_vel[None], torque=torque[None],
+                           joint_vel=state.joint_vel[None], height=np.array([height]),
+                           finite=np.array([state.finite()]))
+
+    def contacts(self) -> Contacts:
+        """Feet and termination links touching the ground (any world-welded geometry)."""
+        touching = _ground_contacts(self.contact_port.Eval(self.plant_context), self.world)
+        return Contacts(feet=np.array([[b in touching for b in self.feet]]),
+                        termination=np.array([[b in touching for b in self.termination]], dtype=bool))
+
+    def body_poses(self, world: int) -> tuple[list[str], np.ndarray]:
+        """Spec link names and poses (position, quaternion x, y, z, w), shape (B, 7)."""
+        poses = []
+        for _, body in self.bodies:
+            pose = self.plant.EvalBodyPoseInWorld(self.plant_context, body)
+            w, x, y, z = pose.rotation().ToQuaternion().wxyz()
+            poses.append([*pose.translation(), x, y, z, w])
+        return [name for name, _ in self.bodies], np.asarray(poses)
 
 
 def _ground_contacts(results, world: int) -> set[int]:
@@ -468,11 +436,47 @@ def _ground_contacts(results, world: int) -> set[int]:
     return touching
 
 
-def _fall_reason(state: RobotState, rpy: np.ndarray, height: float, touching: set[int], termination: dict[int, str],
-                 max_tilt: float, min_height: float) -> str | None:
-    touching_links = [name for body, name in termination.items() if body in touching]
-    return _shared_fall_reason(state.finite(), touching_links, float(rpy[0]), float(rpy[1]), height, max_tilt,
-                               min_height)
+# --------------------------------------------------------------------------------------------------- rollout
+
+
+def run_rollout(policy: DeployPolicy, controller: ControllerKind | str, level: int, seed: int,
+                cfg: RolloutCfg | None = None, recorder: Any = None) -> RolloutRecord:
+    """Simulate one controller of ``policy`` on the level-``level`` ground of ``seed`` for ``cfg.duration``.
+
+    Args:
+        policy: The policy (checked by :func:`decap_diff.deploy.policy.load_policy`).
+        controller: ``position``, ``torque`` or ``assisted``.
+        level: Roughness level (0 = flat).
+        seed: Terrain and command seed.
+        cfg: Rollout settings.
+        recorder: Fed every control period (a :class:`decap_diff.deploy.recording.RerunRecorder` or anything with
+            ``begin`` / ``log_step`` / ``end``, see :class:`decap_diff.deploy.loop.Recorder`).
+
+    Returns:
+        The record: metrics (:func:`decap_diff.metrics.rollout_metrics`), terrain, commands, timing (CPU and wall
+        seconds of the build and the simulation), traces with ``cfg.keep_trace``.
+
+    Raises:
+        PolicyError: If the policy does not fit the plant or the time steps do not divide.
+    """
+    cfg = cfg or RolloutCfg()
+    cpu_start, wall_start = time.process_time(), time.perf_counter()
+    law = Controller(policy, controller)
+    terrain = rollout_terrain(level, seed, cfg)
+    sim = DrakeSimulator(policy, law, terrain, cfg.dt)
+    schedule = cfg.schedule(seed)
+    cpu_built = time.process_time()
+    (world,) = run_rollouts(sim, law, [schedule], cfg.duration, max_tilt=cfg.max_tilt,
+                            min_height=cfg.base_height_threshold(sim.spec), recorder=recorder, seed=seed)
+    cpu_end, wall_end = time.process_time(), time.perf_counter()
+    samples = world.samples
+    timing = {"cpu_s": cpu_end - cpu_start, "build_cpu_s": cpu_built - cpu_start, "sim_cpu_s": cpu_end - cpu_built,
+              "wall_s": wall_end - wall_start, "control_steps": len(samples.time),
+              "physics_steps": len(samples.time) * sim.decimation,
+              "sim_time_s": float(samples.time[-1]) if samples.time else 0.0}
+    return RolloutRecord(simulator="drake", controller=law.kind.value, level=int(level), seed=int(seed),
+                         metrics=world.metrics, terrain=terrain_record(terrain), commands=schedule_record(schedule),
+                         timing=timing, trace=trace_of(samples) if cfg.keep_trace else None)
 
 
 # --------------------------------------------------------------------------------------------------- sweeps
@@ -495,11 +499,18 @@ def _run_task(task: RolloutTask) -> RolloutResult:
 def _execute(policy: DeployPolicy, task: RolloutTask, cfg: RolloutCfg) -> RolloutResult:
     recorder = None
     if task.rerun_path is not None:
-        from verify.recording import RerunRecorder
+        from decap_diff.deploy.recording import RerunRecorder
 
-        recorder = RerunRecorder(task.rerun_path)
+        recorder = RerunRecorder(task.rerun_path, application="decap_diff_drake",
+                                 recording_id=f"{policy.robot}-{task.controller}",
+                                 info=f"policy {policy.source}\nsimulator drake\ncontroller {task.controller}\n"
+                                      f"level {task.level}")
     cfg = dataclasses.replace(cfg, keep_trace=cfg.keep_trace or task.keep_trace)
-    result = run_rollout(policy, task.controller, task.level, task.seed, cfg, recorder=recorder)
+    try:
+        result = run_rollout(policy, task.controller, task.level, task.seed, cfg, recorder=recorder)
+    finally:
+        if recorder is not None:
+            recorder.finish()
     log.info("%s level %d seed %d: %s in %.2f s CPU", task.controller, task.level, task.seed,
              f"fell ({result.metrics['fall_reason']}) at {result.metrics['fall_time']:.2f} s"
              if result.metrics["fell"] else "survived", result.timing["cpu_s"])

@@ -1,10 +1,12 @@
-"""Newton vs Drake on flat ground: ``python verify/sim2sim.py POLICY [--seeds N] [--duration S] [--out DIR]``.
+"""Newton vs Drake on flat ground: ``python verify/sim2sim.py POLICY [--sidecar FILE] [--seeds N] [--duration S]
+[--commands constant:VX,VY,WZ|FILE] [--out DIR]``.
 
-Runs the same bundle, the same seeds and command schedules (:mod:`decap_diff.commands`) and the same fall and
-metric definitions (:mod:`decap_diff.metrics`) on flat ground in both simulators:
+Runs the same policy (a bundle, or a foreign network with its sidecar), the same seeds and command schedules
+(:mod:`decap_diff.commands`) through the same deployment loop (:func:`decap_diff.deploy.loop.run_rollouts`) and
+the same fall and metric definitions (:mod:`decap_diff.metrics`) on flat ground in both simulators:
 
-- Drake through the verification's rollout API (``verify.rollout.run_sweep`` at level 0, point contact, SAP);
-- Newton through a subprocess ``python -m decap_diff.play ... --json`` (MuJoCo-Warp at the bundle's sim dt), so
+- Drake through its backend (``verify.rollout.run_sweep`` at level 0, point contact, SAP);
+- Newton through a subprocess ``python -m decap_diff.play ... --json`` (MuJoCo-Warp at the policy's sim dt), so
   this module never imports Warp, Newton or ``decap_diff.sim``.
 
 Both run at once (the Newton subprocess beside the Drake sweep). Writes into ``--out``:
@@ -15,7 +17,7 @@ Both run at once (the Newton subprocess beside the Drake sweep). Writes into ``-
 - ``sim2sim.png``: per-rollout distributions (survival time, tracking errors, torque) side by side;
 - ``newton.json`` and ``newton.log``: the player's own report and output.
 
-Bad input (a corrupt bundle, an unknown controller, a bundle the Newton env cannot run) stops with
+Bad input (a corrupt bundle or sidecar, an unknown controller, a policy the Newton env cannot run) stops with
 ``error: ...`` and exit code 2; a failed Newton run exits with 1.
 """
 
@@ -137,9 +139,11 @@ def markdown(report: Mapping[str, Any]) -> str:
         "",
         f"- policy: `{policy.get('source')}` (robot `{policy.get('robot')}`, networks "
         f"{', '.join(sorted(policy.get('networks', {})))}, commit {policy.get('git_commit') or '–'})",
-        f"- {s['seeds']} seeds x {s['duration']} s per controller, same seeded command schedules in both "
-        f"(forward, lateral, turn, stop; magnitudes 0.6-1.0 x {tuple(s['command_range'])}, "
-        f"{s['command_range_source']}); schedules identical: {'yes' if report['commands_match'] else 'NO'}",
+        f"- {s['seeds']} seeds x {s['duration']} s per controller, "
+        + (f"the same commands in both (--commands {s['commands']})" if s.get("commands") else
+           f"same seeded command schedules in both (forward, lateral, turn, stop; magnitudes 0.6-1.0 x "
+           f"{tuple(s['command_range'])}, {s['command_range_source']})")
+        + f"; schedules identical: {'yes' if report['commands_match'] else 'NO'}",
         f"- Drake: point contact, SAP, dt {s['drake_dt']} s. Newton: MuJoCo-Warp, dt {s['newton_dt']} s x "
         f"{s['newton_decimation']}, device {newton_dev}",
         f"- fall: termination-link contact, |roll| or |pitch| > {s['max_tilt']} rad, or base height < "
@@ -207,24 +211,13 @@ def plot_distributions(report: Mapping[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
-def _json_safe(value: Any) -> Any:
-    """NaN/inf -> None and numpy scalars -> Python, so the file is strict JSON."""
-    if isinstance(value, Mapping):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def write_outputs(out: Path, report: Mapping[str, Any]) -> dict[str, Path]:
     """Write ``sim2sim.json``, ``sim2sim.md`` and ``sim2sim.png`` into ``out``; returns name -> path."""
+    from decap_diff.deploy.report import write_json
+
     out.mkdir(parents=True, exist_ok=True)
     paths = {"json": out / "sim2sim.json", "md": out / "sim2sim.md", "png": out / "sim2sim.png"}
-    paths["json"].write_text(json.dumps(_json_safe(report), indent=1, allow_nan=False) + "\n")
+    write_json(paths["json"], report)
     paths["md"].write_text(markdown(report))
     plot_distributions(report, paths["png"])
     return paths
@@ -234,13 +227,18 @@ def write_outputs(out: Path, report: Mapping[str, Any]) -> dict[str, Path]:
 
 
 def newton_command(policy: str, controllers: Sequence[str], seeds: int, duration: float, command_range: Sequence[float],
-                   max_tilt: float, min_base_height: float, json_path: Path, device: str) -> list[str]:
+                   max_tilt: float, min_base_height: float, json_path: Path, device: str, sidecar: str | None = None,
+                   trust_torchscript: bool = False, commands: str | None = None) -> list[str]:
     """The ``decap_diff.play`` command line of the Newton side (one world per seed, seeds 0..N-1)."""
     command = [sys.executable, "-m", "decap_diff.play", str(policy), "--controller", ",".join(controllers),
                "--worlds", str(seeds), "--seed", "0", "--duration", repr(float(duration)),
                "--command-range", ",".join(repr(float(v)) for v in command_range),
                "--max-tilt", repr(float(max_tilt)), "--min-base-height", repr(float(min_base_height)),
                "--json", str(json_path), "-q"]
+    if sidecar:
+        command += ["--sidecar", str(sidecar)] + (["--trust-torchscript"] if trust_torchscript else [])
+    if commands:
+        command += ["--commands", commands]
     if device:
         command += ["--device", device]
     return command
@@ -266,50 +264,20 @@ def _close(a: Any, b: Any) -> bool:
 # --------------------------------------------------------------------------------------------------- CLI
 
 
-def _positive(kind):
-    def parse(text: str):
-        value = kind(text)
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-        return value
-
-    return parse
-
-
-def _command_range(text: str) -> tuple[float, float, float]:
-    try:
-        values = tuple(float(item) for item in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"command range must be VX,VY,WZ numbers, got {text!r}") from None
-    if len(values) != 3 or any(not v >= 0 for v in values):
-        raise argparse.ArgumentTypeError(f"command range must be three numbers >= 0 (VX,VY,WZ), got {text!r}")
-    return values  # type: ignore[return-value]
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser."""
+    from decap_diff.deploy import cli
+
     parser = argparse.ArgumentParser(prog="python verify/sim2sim.py",
                                      description="Newton vs Drake on flat ground (see the module docstring).")
-    parser.add_argument("policy", help="policy bundle (policy.pt)")
-    parser.add_argument("--seeds", type=_positive(int), default=10, help="seeds per controller (10)")
-    parser.add_argument("--duration", type=_positive(float), default=10.0, help="rollout length [s] (10)")
+    cli.add_rollout_arguments(parser)
+    parser.add_argument("--seeds", type=cli.positive(int), default=10, help="seeds per controller (10)")
     parser.add_argument("--out", help="output folder (default: sim2sim next to the policy)")
-    parser.add_argument("--controllers", default=None,
-                        help="comma-separated subset of position,torque,assisted (default: all the policy supports)")
-    parser.add_argument("--dt", type=_positive(float), default=0.002, help="Drake physics step [s] (0.002)")
+    parser.add_argument("--dt", type=cli.positive(float), default=0.002, help="Drake physics step [s] (0.002)")
     parser.add_argument("--device", default="", help="Newton device: cpu, cuda or cuda:N (default: CUDA when "
                         "present)")
-    parser.add_argument("--command-range", type=_command_range, default=None,
-                        help="largest |v_x| [m/s], |v_y| [m/s], |ω_z| [rad/s] (default: the training ranges in the "
-                        "bundle's config, else 0.5,0.25,0.5)")
-    parser.add_argument("--max-tilt", type=_positive(float), default=1.0, help="fall at |roll| or |pitch| above "
-                        "this [rad] (1.0)")
-    parser.add_argument("--min-base-height", type=_positive(float), default=None,
-                        help="fall at a base height below this [m] (default: where the level base's collision "
-                        "shapes reach the ground)")
-    parser.add_argument("--jobs", type=_positive(int), default=None,
+    parser.add_argument("--jobs", type=cli.positive(int), default=None,
                         help="Drake worker processes (default: cores − 1, the Newton run takes one)")
-    parser.add_argument("-q", "--quiet", action="store_true", help="only errors on stderr")
     return parser
 
 
@@ -322,40 +290,24 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from decap_diff.commands import DEFAULT_COMMAND_RANGE
+    from decap_diff.deploy.controllers import Controller, select_controllers
+    from decap_diff.deploy.policy import PolicyError, PolicySource, load_policy, policy_command_range
     from decap_diff.policies.bundle import BundleError
     from decap_diff.robots import get_spec
-    from verify.controllers import Controller, available_controllers, parse_controllers
-    from verify.policy import PolicyError, PolicySource, load_policy
-    from verify.rollout import RolloutCfg, build_rollout_plant, rollout_terrain, run_sweep, sweep_tasks
+    from verify.rollout import DrakeSimulator, RolloutCfg, rollout_terrain, run_sweep, sweep_tasks
 
     try:
-        source = PolicySource(str(args.policy))
+        source = PolicySource(str(args.policy), None if args.sidecar is None else str(args.sidecar),
+                              args.trust_torchscript)
         policy = load_policy(source)
-        if policy.origin != "bundle":
-            raise PolicyError(f"{policy.source}: the Newton player needs a decap_diff bundle")
-        available = available_controllers(policy)
-        try:
-            controllers = available if args.controllers is None else parse_controllers(args.controllers)
-        except ValueError as err:
-            raise PolicyError(str(err)) from None
-        if not controllers:
-            raise PolicyError(f"{policy.source}: supports no controller (networks {sorted(policy.networks)})")
-        if args.command_range is not None:
-            command_range, range_source = tuple(args.command_range), "--command-range"
-        elif policy.command_range is not None:
-            command_range, range_source = tuple(policy.command_range), "the policy's training config"
-        else:
-            command_range, range_source = DEFAULT_COMMAND_RANGE, "default"
+        controllers = select_controllers(policy, args.controllers)
+        command_range, range_source = policy_command_range(policy, args.command_range)
         cfg = RolloutCfg(duration=args.duration, dt=args.dt, command_range=command_range, max_tilt=args.max_tilt,
-                         min_base_height=args.min_base_height)
-        decimation = policy.control_dt / cfg.dt
-        if abs(decimation - round(decimation)) > 1e-6 or round(decimation) < 1:
-            raise PolicyError(f"{policy.source}: control_dt {policy.control_dt} s is not an integer multiple of "
-                              f"--dt {cfg.dt} s")
+                         min_base_height=args.min_base_height, constant_command=args.commands.constant,
+                         command_segments=args.commands.segments)
         flat = rollout_terrain(0, 0, cfg)
         for kind in controllers:
-            build_rollout_plant(policy, Controller(policy, kind), flat, cfg.dt)
+            DrakeSimulator(policy, Controller(policy, kind), flat, cfg.dt)
     except (BundleError, PolicyError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -368,7 +320,9 @@ def main(argv: list[str] | None = None) -> int:
     newton_json, newton_log = out / "newton.json", out / "newton.log"
     newton_json.unlink(missing_ok=True)
     command = newton_command(str(Path(args.policy).resolve()), names, args.seeds, args.duration, command_range,
-                             args.max_tilt, min_height, newton_json, args.device)
+                             args.max_tilt, min_height, newton_json, args.device,
+                             None if args.sidecar is None else str(Path(args.sidecar).resolve()),
+                             args.trust_torchscript, args.commands.text)
     log.info("%s: %s x %d seeds x %.1f s on flat ground, Drake and Newton side by side", policy.source,
              ",".join(names), args.seeds, args.duration)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
@@ -392,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2 if returncode == 2 else 1
     played = json.loads(newton_json.read_text())
 
-    drake_records = [{"simulator": "drake", **r.to_dict()} for r in drake_results]
+    drake_records = [r.to_dict() for r in drake_results]
     for record in drake_records:
         record.pop("trace", None)
     newton_records = played["records"]
@@ -401,6 +355,7 @@ def main(argv: list[str] | None = None) -> int:
         "version": VERSION,
         "policy": policy.summary,
         "settings": {"seeds": args.seeds, "duration": args.duration, "controllers": names, "level": 0,
+                     "commands": args.commands.text,
                      "command_range": list(command_range), "command_range_source": range_source,
                      "max_tilt": args.max_tilt, "min_base_height": min_height, "drake_dt": cfg.dt,
                      "newton_dt": played["settings"]["dt"], "newton_decimation": played["settings"]["decimation"],

@@ -26,7 +26,8 @@ import torch
 from torch import nn
 
 from decap_diff.atomic import atomic_write
-from decap_diff.policies.bundle import FORMAT, VERSION, PolicyBundle, _as_term, _plain_scale
+from decap_diff.deploy.terms import as_term, plain_scale
+from decap_diff.policies.bundle import FORMAT, VERSION, PolicyBundle
 
 EXPORT_ATOL = 1e-4
 """Largest difference allowed between an export's actions and the bundle actor's."""
@@ -42,11 +43,11 @@ def metadata(bundle: PolicyBundle, name: str) -> dict[str, str]:
         "robot": bundle.robot,
         "joint_names": json.dumps(list(bundle.joint_names)),
         "default_joint_pos": json.dumps([float(v) for v in bundle.default_joint_pos]),
-        "obs_layout": json.dumps([_as_term(term).to_dict() for term in bundle.obs_layout]),
+        "obs_layout": json.dumps([as_term(term).to_dict() for term in bundle.obs_layout]),
         "obs_clip": repr(float(bundle.obs_clip)),
         "action_clip": repr(float(bundle.action_clip)),
         "action_type": str(spec.action_type),
-        "action_scale": json.dumps(_plain_scale(spec.action_scale)),
+        "action_scale": json.dumps(plain_scale(spec.action_scale)),
         "control_dt": repr(float(bundle.control_dt)),
         "git_commit": bundle.git_commit or "",
     }

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import torch
 
+from decap_diff.deploy import terms as deploy_terms
+
 Tensor = torch.Tensor
 
 
@@ -78,39 +80,35 @@ class Frame:
 
 @dataclass(frozen=True)
 class ObsTermSpec:
-    """An observation term: how to read it, its size, and its scale (a float or one per element)."""
+    """An observation term of the env: how to read it from a frame, its size, and its scale (a float or one per
+    element); size and scale come from the deployment table (:data:`decap_diff.deploy.terms.OBS_TERMS`)."""
 
     fn: Callable[[Frame], Tensor]
     dim: Callable[[int, int], int]  # (joint_count, foot_count) -> dim
     scale: float | tuple[float, ...] = 1.0
 
 
-def _commands_scale() -> tuple[float, float, float]:
-    return (2.0, 2.0, 0.25)  # legged_gym obs_scales: lin_vel 2.0 on v_x, v_y; ang_vel 0.25 on ω_z
-
+OBS_READERS: dict[str, Callable[[Frame], Tensor]] = {
+    "projected_gravity": lambda f: f.projected_gravity_b,
+    "commands": lambda f: f.commands,
+    "joint_pos_rel": lambda f: f.joint_pos_rel,
+    "joint_vel": lambda f: f.joint_vel,
+    "last_action": lambda f: f.action,  # the action just applied = a_{t-1} for t+1
+    "base_lin_vel": lambda f: f.base_lin_vel_b,
+    "base_ang_vel": lambda f: f.base_ang_vel_b,
+    "base_height": lambda f: f.base_height[:, None],
+    "foot_contact": lambda f: f.foot_contact,
+}
+"""How each term of the deployment table is read from a :class:`Frame`."""
 
 OBS_TERMS: dict[str, ObsTermSpec] = {
-    "projected_gravity": ObsTermSpec(lambda f: f.projected_gravity_b, lambda j, n: 3),
-    "commands": ObsTermSpec(lambda f: f.commands, lambda j, n: 3, _commands_scale()),
-    "joint_pos_rel": ObsTermSpec(lambda f: f.joint_pos_rel, lambda j, n: j),
-    "joint_vel": ObsTermSpec(lambda f: f.joint_vel, lambda j, n: j, 0.05),
-    "last_action": ObsTermSpec(lambda f: f.action, lambda j, n: j),  # the action just applied = a_{t-1} for t+1
-    # privileged (critic) terms
-    "base_lin_vel": ObsTermSpec(lambda f: f.base_lin_vel_b, lambda j, n: 3, 2.0),
-    "base_ang_vel": ObsTermSpec(lambda f: f.base_ang_vel_b, lambda j, n: 3, 0.25),
-    "base_height": ObsTermSpec(lambda f: f.base_height[:, None], lambda j, n: 1),
-    "foot_contact": ObsTermSpec(lambda f: f.foot_contact, lambda j, n: n),
+    name: ObsTermSpec(OBS_READERS[name], term.dim, term.scale) for name, term in deploy_terms.OBS_TERMS.items()
 }
 
 POLICY_OBS = ("projected_gravity", "commands", "joint_pos_rel", "joint_vel", "last_action")  # the paper's 42 (Go1)
 CRITIC_OBS = POLICY_OBS + ("base_lin_vel", "base_ang_vel", "base_height", "foot_contact")
 
-
-def check_obs_names(names) -> None:
-    """Raise ``ValueError`` naming unknown observation terms."""
-    unknown = [n for n in names if n not in OBS_TERMS]
-    if unknown:
-        raise ValueError(f"unknown observation term(s) {unknown}; valid: {', '.join(OBS_TERMS)}")
+check_obs_names = deploy_terms.check_obs_names
 
 
 # --- rewards -----------------------------------------------------------------------------------------------------
