@@ -36,24 +36,10 @@ import numpy as np
 import torch
 
 from decap_diff.commands import CommandSegment, rollout_schedule
+from decap_diff.deploy import loop
 from decap_diff.deploy.controllers import CONTROLLERS, Controller, JointCommand, select_controllers  # noqa: F401
 from decap_diff.deploy.controllers import REQUIRED_NETWORKS as _REQUIRED_NETWORKS
-from decap_diff.deploy.loop import (
-    Contacts,
-    Measurement,
-    RolloutRecord,
-    run_rollouts,
-    schedule_record,
-    terrain_record,
-)
-from decap_diff.deploy.policy import (
-    DeployPolicy,
-    PolicyError,
-    PolicySource,
-    from_bundle,
-    load_policy,
-    policy_command_range,
-)
+from decap_diff.deploy.policy import DeployPolicy, PolicyError, from_bundle, load_policy, policy_command_range
 from decap_diff.deploy.report import summary_table as _summary_table
 from decap_diff.deploy.report import write_json
 from decap_diff.deploy.terms import CONTROLLER_TERMS, OBS_TERMS
@@ -386,22 +372,22 @@ class NewtonSimulator:
         self.env.step(self.actions)
         self.steps += 1
 
-    def measure(self) -> Measurement:
+    def measure(self) -> loop.Measurement:
         """Host copies of the frame; the base velocity is the origin's (Newton's free joint gives the COM's)."""
         env, f = self.env, self.env.frame
         W = env.num_envs
         lin_vel = f.base_lin_vel_b - torch.cross(f.base_ang_vel_b, self.com_b.expand(W, 3), dim=-1)  # COM -> origin
         finite = torch.isfinite(env.joint_q).all(dim=1) & torch.isfinite(env.joint_qd).all(dim=1)
-        return Measurement(time=self.steps * self.policy.control_dt, base_position=_host(f.base_pos_w),
+        return loop.Measurement(time=self.steps * self.policy.control_dt, base_position=_host(f.base_pos_w),
                            rpy=roll_pitch_yaw(_host(f.base_quat_w)), lin_vel=_host(lin_vel),
                            ang_vel=_host(f.base_ang_vel_b), torque=_host(env.joint_torque[:, self.to_policy]),
                            joint_vel=_host(f.joint_vel[:, self.to_policy]), height=_host(f.base_height),
                            finite=_host(finite))
 
-    def contacts(self) -> Contacts:
+    def contacts(self) -> loop.Contacts:
         """Feet and termination links touching the ground."""
         env = self.env
-        return Contacts(feet=_host(env.frame.foot_contact > 0),
+        return loop.Contacts(feet=_host(env.frame.foot_contact > 0),
                         termination=_host(env.body_contact[:, env.termination_index] > 0))
 
     def body_poses(self, world: int) -> tuple[list[str], np.ndarray]:
@@ -455,19 +441,19 @@ def run_controller(policy: DeployPolicy | PolicyBundle, controller: str, cfg: Pl
                  for s in cfg.seeds]
     min_height = cfg.min_base_height if cfg.min_base_height is not None else collapse_height(spec)
     loop_start = time.perf_counter()
-    worlds = run_rollouts(sim, law, schedules, cfg.duration, max_tilt=cfg.max_tilt, min_height=min_height,
+    worlds = loop.run_rollouts(sim, law, schedules, cfg.duration, max_tilt=cfg.max_tilt, min_height=min_height,
                           recorder=recorder, seed=cfg.seeds[0])
     loop_s = time.perf_counter() - loop_start
-    terrain = terrain_record(env.terrain)
+    terrain = loop.terrain_record(env.terrain)
     ran = sim.steps
     timing = {"build_wall_s": build_s, "loop_wall_s": loop_s, "control_steps": ran, "worlds": env.num_envs,
               "wall_s_per_step": loop_s / max(ran, 1)}
     records = []
     for seed, world, schedule in zip(cfg.seeds, worlds, schedules, strict=True):
         n = len(world.samples.time)
-        records.append(RolloutRecord(
+        records.append(loop.RolloutRecord(
             simulator="newton", controller=controller, level=cfg.level, seed=int(seed), metrics=world.metrics,
-            terrain=terrain, commands=schedule_record(schedule),
+            terrain=terrain, commands=loop.schedule_record(schedule),
             timing={"sim_time_s": n * policy.control_dt, "control_steps": n}).to_dict())
         log.info("%s seed %d: %s", controller, seed,
                  f"fell ({world.fall_reason}) at {world.fall_time:.2f} s" if world.fall_reason else "survived")
@@ -528,7 +514,8 @@ def play(policy: DeployPolicy | PolicyBundle, controllers: Sequence[str], cfg: P
                      "dt": _sim_dt(policy), "decimation": _decimation(policy),
                      "command_range": list(command_range), "command_range_source": range_source,
                      "constant_command": None if cfg.constant_command is None else list(cfg.constant_command),
-                     "command_file": None if cfg.command_segments is None else schedule_record(cfg.command_segments),
+                     "command_file": (None if cfg.command_segments is None
+                                      else loop.schedule_record(cfg.command_segments)),
                      "max_tilt": cfg.max_tilt, "min_base_height": min_height, "contact": "MuJoCo-Warp",
                      "rerun": None if rerun_path is None else str(rerun_path)},
         "records": records,
@@ -576,13 +563,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 success, 2 bad input)."""
+    from decap_diff.deploy import cli
+
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
-    torch.set_num_threads(1)  # torch's pool contends with Warp's CPU kernels (a 40x slowdown on 2 cores)
+    cli.start(args)  # one torch thread: torch's pool contends with Warp's CPU kernels (a 40x slowdown on 2 cores)
     try:
-        source = PolicySource(str(args.policy), None if args.sidecar is None else str(args.sidecar),
-                              args.trust_torchscript)
-        policy = load_policy(source)
+        policy = load_policy(cli.policy_source(args))
         check_bundle(policy, args.policy)
         controllers = parse_controllers(args.controllers, policy, args.policy)
     except (BundleError, PolicyError) as err:

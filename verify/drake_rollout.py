@@ -46,45 +46,30 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the report; returns the exit code (0 success, 2 bad input)."""
+    from decap_diff.deploy import cli
+
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
-    logging.getLogger("matplotlib").setLevel(logging.WARNING)
-
-    import torch
-
-    torch.set_num_threads(1)
-    from decap_diff.deploy.controllers import Controller, ControllerKind, select_controllers
-    from decap_diff.deploy.policy import PolicyError, PolicySource, load_policy, policy_command_range
+    cli.start(args)
+    from decap_diff.deploy.controllers import ControllerKind
+    from decap_diff.deploy.policy import PolicyError
     from decap_diff.policies.bundle import BundleError
     from decap_diff.terrain import KINDS
     from verify.report import build_report, performance, write_report
-    from verify.rollout import DrakeSimulator, RolloutCfg, rollout_terrain, run_sweep, sweep_tasks
+    from verify.rollout import prepare_sweep, run_sweep, sweep_tasks
 
     try:
         if args.terrain not in KINDS or args.terrain == "flat":
             raise PolicyError(f"unknown rough terrain kind {args.terrain!r}; valid: "
                               f"{', '.join(k for k in KINDS if k != 'flat')}")
-        source = PolicySource(str(args.policy), None if args.sidecar is None else str(args.sidecar),
-                              args.trust_torchscript)
-        policy = load_policy(source)
-        controllers = select_controllers(policy, args.controllers)
-        command_range, range_source = policy_command_range(policy, args.command_range)
-        constant, segments = args.commands.constant, args.commands.segments
-        cfg = RolloutCfg(duration=args.duration, dt=args.dt, terrain_kind=args.terrain, terrain_size=args.terrain_size,
-                         command_range=command_range, max_tilt=args.max_tilt, min_base_height=args.min_base_height,
-                         constant_command=constant, command_segments=segments)
-        # Build each controller's plant once here so that a joint, term or time-step problem stops before the sweep.
-        flat = rollout_terrain(0, 0, cfg)
-        for kind in controllers:
-            DrakeSimulator(policy, Controller(policy, kind), flat, cfg.dt)
+        plan = prepare_sweep(args, dt=args.dt, terrain_kind=args.terrain, terrain_size=args.terrain_size)
     except (BundleError, PolicyError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    skipped = [k.value for k in ControllerKind if k not in controllers]
+    policy, names, cfg = plan.policy, plan.controllers, plan.cfg
+    skipped = [k.value for k in ControllerKind if k.value not in names]
     if skipped and args.controllers is None:
         log.warning("skipping controller(s) %s: the policy lacks their networks or deployment gains", skipped)
 
-    names = [c.value for c in controllers]
     seeds = list(range(args.seeds))
     out = Path(args.out) if args.out else Path(args.policy).resolve().parent / "drake_report"
     rerun = None
@@ -103,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     log.info("%s: %d rollouts (%s x levels %s x %d seeds, %.1f s each) on %d process(es)", policy.source,
              len(tasks), ",".join(names), args.levels, len(seeds), cfg.duration, min(jobs, len(tasks)))
     wall = time.perf_counter()
-    results = run_sweep(source, tasks, cfg, jobs=jobs, policy=policy, progress=progress)
+    results = run_sweep(plan.source, tasks, cfg, jobs=jobs, policy=policy, progress=progress)
     wall = time.perf_counter() - wall
 
     from decap_diff.deploy.loop import schedule_record
@@ -112,9 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     settings = {"duration": cfg.duration, "dt": cfg.dt, "seeds": args.seeds, "levels": args.levels,
                 "controllers": names, "terrain_kind": cfg.terrain_kind, "terrain_side": cfg.terrain_side(),
                 "terrain_cell": cfg.terrain_cell, "command_range": list(cfg.command_range),
-                "command_range_source": range_source,
+                "command_range_source": plan.range_source,
                 "constant_command": list(cfg.constant_command) if cfg.constant_command is not None else None,
-                "command_file": None if segments is None else schedule_record(segments),
+                "command_file": None if cfg.command_segments is None else schedule_record(cfg.command_segments),
                 "max_tilt": cfg.max_tilt, "min_base_height": cfg.base_height_threshold(get_spec(policy.robot)),
                 "contact": "point, SAP", "rerun": rerun[3] if rerun else None}
     perf = performance(results, wall, min(jobs, len(tasks)))

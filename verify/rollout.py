@@ -481,6 +481,53 @@ def run_rollout(policy: DeployPolicy, controller: ControllerKind | str, level: i
 
 # --------------------------------------------------------------------------------------------------- sweeps
 
+
+@dataclass
+class SweepPlan:
+    """What a sweep runs: the policy, its controllers and the rollout settings (see :func:`prepare_sweep`).
+
+    Attributes:
+        source: Where the policy comes from (the worker processes load it again).
+        policy: The loaded, checked policy.
+        controllers: Controller names, in report order.
+        cfg: The rollout settings.
+        range_source: Where ``cfg.command_range`` came from.
+    """
+
+    source: PolicySource
+    policy: DeployPolicy
+    controllers: list[str]
+    cfg: RolloutCfg
+    range_source: str
+
+
+def prepare_sweep(args: Any, **settings: Any) -> SweepPlan:
+    """The sweep of the shared CLI options (:func:`decap_diff.deploy.cli.add_rollout_arguments`) plus ``settings``
+    (other :class:`RolloutCfg` fields); each controller's plant is built once on flat ground, so that a joint, term
+    or time-step problem stops before the sweep.
+
+    Raises:
+        BundleError: The policy's files are unreadable or invalid.
+        PolicyError: The policy does not fit its robot, Drake or the request.
+    """
+    from decap_diff.deploy import cli
+    from decap_diff.deploy.controllers import select_controllers
+    from decap_diff.deploy.policy import policy_command_range
+
+    source = cli.policy_source(args)
+    policy = load_policy(source)
+    controllers = [kind.value for kind in select_controllers(policy, args.controllers)]
+    command_range, range_source = policy_command_range(policy, args.command_range)
+    cfg = RolloutCfg(duration=args.duration, command_range=command_range, max_tilt=args.max_tilt,
+                     min_base_height=args.min_base_height, constant_command=args.commands.constant,
+                     command_segments=args.commands.segments, **settings)
+    flat = rollout_terrain(0, 0, cfg)
+    for name in controllers:
+        DrakeSimulator(policy, Controller(policy, name), flat, cfg.dt)
+    return SweepPlan(source, policy, controllers, cfg, range_source)
+
+
+
 _WORKER: dict[str, Any] = {}
 
 

@@ -283,36 +283,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the comparison; returns the exit code (0 success, 1 Newton run failed, 2 bad input)."""
+    from decap_diff.deploy import cli
+
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
-    logging.getLogger("matplotlib").setLevel(logging.WARNING)
-
-    import torch
-
-    torch.set_num_threads(1)
-    from decap_diff.deploy.controllers import Controller, select_controllers
-    from decap_diff.deploy.policy import PolicyError, PolicySource, load_policy, policy_command_range
+    cli.start(args)
+    from decap_diff.deploy.policy import PolicyError
     from decap_diff.policies.bundle import BundleError
     from decap_diff.robots import get_spec
-    from verify.rollout import DrakeSimulator, RolloutCfg, rollout_terrain, run_sweep, sweep_tasks
+    from verify.rollout import prepare_sweep, run_sweep, sweep_tasks
 
     try:
-        source = PolicySource(str(args.policy), None if args.sidecar is None else str(args.sidecar),
-                              args.trust_torchscript)
-        policy = load_policy(source)
-        controllers = select_controllers(policy, args.controllers)
-        command_range, range_source = policy_command_range(policy, args.command_range)
-        cfg = RolloutCfg(duration=args.duration, dt=args.dt, command_range=command_range, max_tilt=args.max_tilt,
-                         min_base_height=args.min_base_height, constant_command=args.commands.constant,
-                         command_segments=args.commands.segments)
-        flat = rollout_terrain(0, 0, cfg)
-        for kind in controllers:
-            DrakeSimulator(policy, Controller(policy, kind), flat, cfg.dt)
+        plan = prepare_sweep(args, dt=args.dt)
     except (BundleError, PolicyError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
 
-    names = [c.value for c in controllers]
+    policy, names, cfg, command_range = plan.policy, plan.controllers, plan.cfg, plan.cfg.command_range
     spec = get_spec(policy.robot)
     min_height = cfg.base_height_threshold(spec)
     out = Path(args.out) if args.out else Path(args.policy).resolve().parent / "sim2sim"
@@ -332,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             jobs = args.jobs or max(1, len(os.sched_getaffinity(0)) - 1)
             tasks = sweep_tasks(names, [0], list(range(args.seeds)))
-            drake_results = run_sweep(source, tasks, cfg, jobs=jobs, policy=policy)
+            drake_results = run_sweep(plan.source, tasks, cfg, jobs=jobs, policy=policy)
             drake_wall = time.perf_counter() - wall
             log.info("Drake: %d rollouts in %.1f s; waiting for Newton", len(drake_results), drake_wall)
             returncode = newton.wait()
@@ -356,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
         "policy": policy.summary,
         "settings": {"seeds": args.seeds, "duration": args.duration, "controllers": names, "level": 0,
                      "commands": args.commands.text,
-                     "command_range": list(command_range), "command_range_source": range_source,
+                     "command_range": list(command_range), "command_range_source": plan.range_source,
                      "max_tilt": args.max_tilt, "min_base_height": min_height, "drake_dt": cfg.dt,
                      "newton_dt": played["settings"]["dt"], "newton_decimation": played["settings"]["decimation"],
                      "newton_command": command},

@@ -84,3 +84,25 @@ def add_rollout_arguments(parser: argparse.ArgumentParser, sidecar: bool = True)
                         help="fall at a base height below this [m] (default: where the level base's collision "
                         "shapes reach the ground)")
     parser.add_argument("-q", "--quiet", action="store_true", help="only errors on stderr")
+
+
+def start(args: argparse.Namespace) -> None:
+    """What every deployment CLI does first: log at INFO (WARNING with ``-q``), one torch thread (torch's pool
+    contends with the simulators' own threads: two threads cut Drake's real-time factor 4x, DESIGN.md §3)."""
+    import logging
+
+    import torch
+
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
+    logging.getLogger("matplotlib").setLevel(logging.WARNING)
+    torch.set_num_threads(1)
+
+
+def policy_source(args: argparse.Namespace):
+    """The :class:`decap_diff.deploy.policy.PolicySource` of the options ``policy``, ``--sidecar``,
+    ``--trust-torchscript``."""
+    from decap_diff.deploy.policy import PolicySource
+
+    sidecar = getattr(args, "sidecar", None)
+    return PolicySource(str(args.policy), None if sidecar is None else str(sidecar),
+                        bool(getattr(args, "trust_torchscript", False)))

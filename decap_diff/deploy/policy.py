@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from decap_diff.commands import training_command_range
-from decap_diff.deploy.terms import OBS_TERMS, ObsTerm, build_observation
+from decap_diff.deploy.terms import OBS_TERMS, ObservationInterface, ObsTerm
 from decap_diff.policies.bundle import ActionType, BundleError, Gains, PolicyBundle, load_bundle
 from decap_diff.robots import get_spec
 from decap_diff.robots.spec import RobotSpec
@@ -76,7 +76,7 @@ class DeployNetwork:
 
 
 @dataclass
-class DeployPolicy:
+class DeployPolicy(ObservationInterface):
     """A controller's networks and their interface, as a bundle describes them (see the module docstring).
 
     Attributes:
@@ -118,20 +118,6 @@ class DeployPolicy:
     sim_dt: float | None = None
     sim_settings: dict[str, Any] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def joint_count(self) -> int:
-        """Number of actuated joints J."""
-        return len(self.joint_names)
-
-    @property
-    def obs_dim(self) -> int:
-        """Observation dim (sum of the layout's dims)."""
-        return sum(int(term.dim) for term in self.obs_layout)
-
-    def observation(self, terms: Mapping[str, Array]) -> Array:
-        """The observation, shape (..., obs_dim), from raw terms (scaled and clipped as the layout says)."""
-        return build_observation(self.obs_layout, terms, clip=self.obs_clip)
 
     def act(self, name: str, obs: Array) -> Array:
         """Raw output a of network ``name``, clipped to ``±action_clip``, shape (..., J)."""

@@ -162,6 +162,29 @@ def build_observation(
     return obs if clip is None else clip_values(obs, clip)
 
 
+class ObservationInterface:
+    """What a policy with ``joint_names``, ``obs_layout`` and ``obs_clip`` offers (a bundle, a deployable policy)."""
+
+    joint_names: list[str]
+    obs_layout: list[ObsTerm]
+    obs_clip: float
+
+    @property
+    def joint_count(self) -> int:
+        """Number of actuated joints J (the action dim)."""
+        return len(self.joint_names)
+
+    @property
+    def obs_dim(self) -> int:
+        """Observation dim (sum of the layout's term dims)."""
+        return sum(int(term.dim) for term in self.obs_layout)
+
+    def observation(self, terms: Mapping[str, Any]) -> Any:
+        """The observation, shape (..., obs_dim), from raw terms (NumPy or torch), scaled and clipped as the layout
+        and ``obs_clip`` say (:func:`build_observation`)."""
+        return build_observation(self.obs_layout, terms, clip=self.obs_clip)
+
+
 def like(values: float | Sequence[float], reference: Any) -> Any:
     """A scalar or per-element list as an array/tensor matching ``reference``'s type, dtype and device."""
     if isinstance(values, int | float):

@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from decap_diff.deploy.terms import ObsTerm, as_term, build_observation, like, plain_scale
+from decap_diff.deploy.terms import ObservationInterface, ObsTerm, as_term, like, plain_scale
 from decap_diff.policies.networks import Actor, build_actor
 
 FORMAT = "decap_diff.policy_bundle"
@@ -157,7 +157,7 @@ def _utc_now() -> str:
 
 
 @dataclass
-class PolicyBundle:
+class PolicyBundle(ObservationInterface):
     """A trained controller with everything needed to deploy it (see the module docstring for the saved layout).
 
     Attributes:
@@ -195,16 +195,6 @@ class PolicyBundle:
     created: str = field(default_factory=_utc_now)
 
     @property
-    def joint_count(self) -> int:
-        """Number of actuated joints (the action dim)."""
-        return len(self.joint_names)
-
-    @property
-    def obs_dim(self) -> int:
-        """Observation dim (sum of the layout's term dims)."""
-        return sum(int(term.dim) for term in self.obs_layout)
-
-    @property
     def decimation(self) -> int:
         """Physics steps per policy step."""
         return round(self.control_dt / self.sim_dt)
@@ -225,13 +215,6 @@ class PolicyBundle:
         for parameter in actor.parameters():
             parameter.requires_grad_(False)
         return actor
-
-    def observation(self, terms: Mapping[str, Any]) -> Any:
-        """Build the observation vector from raw terms with this bundle's layout and ``obs_clip``.
-
-        See :func:`build_observation`.
-        """
-        return build_observation(self.obs_layout, terms, clip=self.obs_clip)
 
     def action_command(self, name: str, actions: Any) -> Any:
         """Turn raw actions of network ``name`` into joint commands (numpy or torch, shape (..., joint_count)).
