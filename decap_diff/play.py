@@ -395,6 +395,15 @@ class NewtonSimulator:
         return list(self.env.layout.body_names), _host(self.env.body_q[world])
 
 
+def build_simulator(policy: DeployPolicy | PolicyBundle, controller: str, cfg: PlayCfg, env: DeployEnv | None = None,
+                    ) -> tuple[NewtonSimulator, Controller]:
+    """The Newton simulator of one controller (``env``, or a fresh one from :func:`build_env`) and the controller,
+    its networks on the env's device."""
+    env = env or build_env(policy, controller, cfg)
+    law = Controller(as_policy(policy).to(env.torch_device), controller)
+    return NewtonSimulator(env, law.policy, law.pd_weight), law
+
+
 # --------------------------------------------------------------------------------------------------- rollout
 
 
@@ -434,8 +443,7 @@ def run_controller(policy: DeployPolicy | PolicyBundle, controller: str, cfg: Pl
     wall = time.perf_counter()
     env = env or build_env(policy, controller, cfg)
     build_s = time.perf_counter() - wall
-    law = Controller(policy.to(env.torch_device), controller)
-    sim = NewtonSimulator(env, law.policy, law.pd_weight)
+    sim, law = build_simulator(policy, controller, cfg, env)
     command_range, _ = command_range_of(policy, cfg.command_range)
     schedules = [rollout_schedule(s, cfg.duration, command_range, cfg.constant_command, cfg.command_segments)
                  for s in cfg.seeds]

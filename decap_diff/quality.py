@@ -104,17 +104,14 @@ def rollout(bundle, controller: str, commands: np.ndarray, seconds: float, devic
     """
     import torch
 
-    from decap_diff.deploy.controllers import Controller
     from decap_diff.metrics import collapse_height, roll_pitch_yaw
-    from decap_diff.play import NewtonSimulator, PlayCfg, as_policy, build_env
+    from decap_diff.play import PlayCfg, build_simulator
 
-    policy = as_policy(bundle)
     cfg = PlayCfg(duration=seconds, worlds=len(commands), seed=seed, device=device,
                   reset_joint_scale=reset_joint_scale, reset_base_vel=reset_base_vel)
-    env = build_env(policy, controller, cfg)
+    sim, law = build_simulator(bundle, controller, cfg)
+    env, policy = sim.env, law.policy
     spec, dev = env.spec, env.torch_device
-    law = Controller(policy.to(dev), controller)
-    sim = NewtonSimulator(env, law.policy, law.pd_weight)
     command = torch.as_tensor(commands, dtype=torch.float32, device=dev)
     min_height = collapse_height(spec)
     trace = {k: [] for k in ("base_height", "foot_height", "foot_contact", "joint_pos_rel", "lin_vel", "quat")}
