@@ -550,9 +550,15 @@ def build_parser() -> argparse.ArgumentParser:
     """The command-line parser."""
     from decap_diff.deploy import cli
 
-    parser = argparse.ArgumentParser(prog="python -m decap_diff.play",
-                                     description="Newton rollouts of a policy: a bundle, or a foreign ONNX/TorchScript "
-                                     "network with --sidecar (see the module docstring)")
+    parser = cli.parser(
+        "python -m decap_diff.play",
+        "Newton rollouts of a policy (a bundle, or a foreign ONNX/TorchScript network with --sidecar) through the\n"
+        "deployment loop verify/drake_rollout.py runs in Drake: the same commands, falls and outcomes. Prints a table\n"
+        "per controller (falls, outcomes, tracking, attitude, torque); --json writes the records, --rerun a recording.",
+        "  python -m decap_diff.play runs/go1/T/policy.pt --rerun go1.rrd\n"
+        "  python -m decap_diff.play policy.pt --controllers torque --commands constant:0.4,0,0 --worlds 4\n"
+        "  python -m decap_diff.play policy.pt --commands walk.yaml   # segments: [{duration_s: 3, vx: 0.4}, ...]\n"
+        "  python -m decap_diff.play policy.onnx --sidecar policy.yaml --terrain boards --level 1")
     cli.add_rollout_arguments(parser)
     parser.add_argument("--rerun", help="write a rerun recording (.rrd) of the first world of every controller")
     parser.add_argument("--worlds", type=cli.positive(int), default=1,

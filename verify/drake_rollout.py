@@ -3,7 +3,10 @@
 Runs every requested controller (``position``, ``torque``, ``assisted``) of a policy bundle, or of a foreign
 TorchScript/ONNX network described by ``--sidecar``, on flat (level 0) and seeded rough ground (levels >= 1) for
 ``--seeds`` seeds each, in ``--jobs`` processes, and writes ``report.json``, ``report.md``, ``fall_rate.png`` and
-``attitude.png`` into ``--out`` (optionally a rerun recording of one rollout). Bad input (unknown robot, joint names
+``attitude.png`` into ``--out`` (optionally a rerun recording of one rollout). Each rollout runs through
+:func:`decap_diff.deploy.loop.run_rollouts` (the loop of ``python -m decap_diff.play``) on the Drake backend
+(:mod:`verify.rollout`), following the seeded command schedule, ``--commands constant:VX,VY,WZ`` or ``--commands FILE``
+(:mod:`decap_diff.commands`). Bad input (unknown robot, joint names
 that do not match the model, a wrong observation size, a corrupt or non-bundle file) stops before any simulation
 with ``error: ...`` and exit code 2.
 """
@@ -27,8 +30,14 @@ def build_parser() -> argparse.ArgumentParser:
     """The command-line parser."""
     from decap_diff.deploy import cli
 
-    parser = argparse.ArgumentParser(prog="python verify/drake_rollout.py",
-                                     description="Drake sim-to-sim report of a policy (see the module docstring).")
+    parser = cli.parser(
+        "python verify/drake_rollout.py",
+        "Drake sim-to-sim report of a policy (a bundle, or a foreign ONNX/TorchScript network with --sidecar): every\n"
+        "controller on flat and seeded rough ground, --seeds seeds each, through the deployment loop the Newton\n"
+        "player runs; writes report.json, report.md, fall_rate.png, attitude.png into --out.",
+        "  python verify/drake_rollout.py runs/go1/T/policy.pt --levels 0,1 --seeds 5 --rerun go1_drake.rrd\n"
+        "  python verify/drake_rollout.py policy.pt --commands constant:0.4,0,0 --controllers torque\n"
+        "  python verify/drake_rollout.py policy.onnx --sidecar policy.yaml --commands walk.yaml")
     cli.add_rollout_arguments(parser)
     parser.add_argument("--out", help="report folder (default: drake_report next to the policy)")
     parser.add_argument("--seeds", type=cli.positive(int), default=10, help="seeds per controller and level (10)")

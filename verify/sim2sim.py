@@ -268,8 +268,12 @@ def build_parser() -> argparse.ArgumentParser:
     """The command-line parser."""
     from decap_diff.deploy import cli
 
-    parser = argparse.ArgumentParser(prog="python verify/sim2sim.py",
-                                     description="Newton vs Drake on flat ground (see the module docstring).")
+    parser = cli.parser(
+        "python verify/sim2sim.py",
+        "Newton vs Drake on flat ground: the same policy (a bundle, or a foreign network with --sidecar), seeds,\n"
+        "commands and deployment loop in both; writes sim2sim.json, sim2sim.md, sim2sim.png into --out.",
+        "  python verify/sim2sim.py experiments/results/go1_decap_h100/policy.pt --seeds 20 --device cpu\n"
+        "  python verify/sim2sim.py policy.onnx --sidecar policy.yaml --commands constant:0.3,0,0 --seeds 3")
     cli.add_rollout_arguments(parser)
     parser.add_argument("--seeds", type=cli.positive(int), default=10, help="seeds per controller (10)")
     parser.add_argument("--out", help="output folder (default: sim2sim next to the policy)")

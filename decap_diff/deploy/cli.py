@@ -59,6 +59,12 @@ def commands(text: str) -> CommandsOption:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 
+def parser(prog: str, description: str, examples: str) -> argparse.ArgumentParser:
+    """A deployment CLI's parser: ``description``, then ``examples`` (lines kept as written) after the options."""
+    return argparse.ArgumentParser(prog=prog, description=description, epilog="examples:\n" + examples,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+
+
 def add_rollout_arguments(parser: argparse.ArgumentParser, sidecar: bool = True) -> None:
     """The options of every deployment CLI: policy loading, controllers, duration, commands, fall thresholds."""
     parser.add_argument("policy", help="policy bundle (policy.pt), or a TorchScript/ONNX network with --sidecar")
