@@ -399,11 +399,39 @@ def run(cfg: Config, run_dir: Path) -> dict:
                                     "or leave resume out to start a new run there")
         check_writable(run_dir, *(run_dir / name for name in ("position", "torque") if (run_dir / name).is_dir()))
         lock = _lock_run_dir(run_dir)
+    wandb_run = _start_wandb(cfg, run_dir) if dist.is_main and cfg.train.logger == "wandb" else None
     try:
         return _run_stages(cfg, run_dir, spec, dist, scale)
     finally:
+        if wandb_run is not None:
+            wandb_run.finish()
+            import wandb
+
+            wandb.tensorboard.unpatch()
         if dist.is_main:
             lock.close()  # releases the flock
+
+
+def _start_wandb(cfg: Config, run_dir: Path):
+    """A Weights & Biases run that mirrors the run's TensorBoard logs (``train.logger=wandb``), resumed with the
+    run: its id is kept in ``<run dir>/wandb_id``."""
+    try:
+        import wandb
+    except ImportError as exc:
+        raise ImportError("train.logger=wandb needs the wandb package: pip install -e '.[wandb]' "
+                          "(or train.logger=tensorboard)") from exc
+    import uuid
+
+    from omegaconf import OmegaConf
+
+    id_path = run_dir / "wandb_id"
+    run_id = id_path.read_text().strip() if cfg.resume and id_path.exists() else uuid.uuid4().hex[:8]
+    id_path.write_text(run_id + "\n")
+    # the stages' TensorBoard runs (tb/<stage>/) become wandb's <stage>/<tag> keys; no copies of the event files
+    wandb.tensorboard.patch(root_logdir=str(run_dir / "tb"), save=False)
+    return wandb.init(project=cfg.train.wandb_project, name=run_dir.name, id=run_id, resume="allow",
+                      dir=str(run_dir), mode=cfg.train.wandb_mode,
+                      config=OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True))
 
 
 def _run_stages(cfg: Config, run_dir: Path, spec, dist, scale: Scale) -> dict:

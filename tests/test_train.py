@@ -246,3 +246,18 @@ def test_an_untrained_export_says_so_loudly(tmp_path):
     assert result.returncode == 0, _log(result)
     assert "WARNING: train.iterations=0" in result.stdout and "UNTRAINED" in result.stdout, _log(result)
     assert json.loads((folder / "summary.json").read_text())["untrained"] is True
+
+
+def test_wandb_logger_mirrors_the_tensorboard_tags_offline(tmp_path):
+    pytest.importorskip("wandb")  # the dev extra installs it
+    folder = tmp_path / "run"
+    result = _train(folder, "stage=position", "train.iterations=2", "train.quality=false", "train.logger=wandb")
+    assert result.returncode == 0, _log(result)
+    run_id = (folder / "wandb_id").read_text().strip()
+    records = list((folder / "wandb").glob(f"offline-run-*-{run_id}/run-{run_id}.wandb"))
+    assert len(records) == 1, list((folder / "wandb").glob("*"))
+    data = records[0].read_bytes()
+    for tag in (b"position/Perf/total_fps", b"position/Loss/learning_rate",
+                b"position/Episode_Reward/track_lin_vel_xy_exp"):
+        assert tag in data, tag
+    assert b"go1" in data  # the run's config travels with it

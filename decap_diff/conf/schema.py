@@ -17,6 +17,8 @@ STAGES = ("position", "collect", "torque", "all")
 PPO_UPDATES = ("auto", "rsl", "sync_free", "graph")
 """``train.ppo.update``: rsl-rl-lib's update, the same without host reads, or that captured in a CUDA graph;
 ``auto`` is ``graph`` on one CUDA device and ``rsl`` otherwise (see :mod:`decap_diff.policies.update`)."""
+LOGGERS = ("tensorboard", "wandb")
+"""Values of ``train.logger``."""
 
 
 @dataclass
@@ -99,6 +101,11 @@ class TrainCfg:
         keep_checkpoints: Checkpoint history per stage: the newest ``model_<iteration>.pt`` kept beside
             ``checkpoint.pt`` (0: none, -1: all).
         log_interval: Iterations between progress lines.
+        logger: ``tensorboard`` (the run's ``tb/<stage>/``), or ``wandb``: the same TensorBoard logs mirrored into a
+            Weights & Biases run in ``<run dir>/wandb/`` (the ``wandb`` extra; ``wandb_mode=offline`` by default, so
+            it works without network: ``wandb sync`` uploads it later).
+        wandb_project: The Weights & Biases project.
+        wandb_mode: ``offline`` or ``online``.
         eval_steps: Steps of the prior-free evaluation rollout after the torque stage (0 skips it).
         eval_at: Torque-stage iterations after which the prior-free evaluation also runs (e.g. ``[800]``, where
             the paper finds the prior negligible); each result goes into ``summary.json`` under
@@ -114,6 +121,9 @@ class TrainCfg:
     save_interval: int = -1
     keep_checkpoints: int = 5
     log_interval: int = 10
+    logger: str = "tensorboard"
+    wandb_project: str = "decap_diff"
+    wandb_mode: str = "offline"
     eval_steps: int = 500
     eval_at: list[int] = field(default_factory=list)
     quality: bool = True
@@ -188,6 +198,8 @@ def validate(cfg: Config) -> None:
     at_least("train.iterations", train.iterations, 0, auto=True)
     at_least("train.save_interval", train.save_interval, 1, auto=True)
     at_least("train.log_interval", train.log_interval, 1)
+    need(train.logger in LOGGERS, "train.logger", train.logger, f"valid: {', '.join(LOGGERS)}")
+    need(train.wandb_mode in ("offline", "online"), "train.wandb_mode", train.wandb_mode, "valid: offline, online")
     need(train.keep_checkpoints >= -1, "train.keep_checkpoints", train.keep_checkpoints, "must be >= 0, or -1 (all)")
     at_least("train.eval_steps", train.eval_steps, 0)
     need(all(it >= 1 for it in train.eval_at), "train.eval_at", train.eval_at, "iterations must be >= 1")
