@@ -5,8 +5,10 @@
 
 A comma list outside brackets sweeps that override (Hydra's multirun syntax; several lists give their product);
 every combination is one run in ``ROOT/<the swept values>`` with its own log ``train.log``. ``--pack K`` keeps K
-runs going at once: one run of 4096 worlds leaves an H100 idle between its small kernels, so runs side by side
-use it better. Each run is its own process with its own seed, so a packed run computes what it computes alone
+runs going at once. Whether that gains throughput depends on how idle one run leaves the machine: three torque
+stages side by side on one H200 (rsl-rl-lib's update) gained nothing over one after another;
+``python -m decap_diff.bench packed`` measures it. Each run is its own process with its own seed, so a packed run
+computes what it computes alone
 (bit for bit on the CPU; on a GPU up to the nondeterminism of atomic sums, ``python -m decap_diff.bench packed``
 measures it). A finished run is skipped and an interrupted one resumed, so a sweep spread over several sessions
 is the same command again.
@@ -171,7 +173,7 @@ def packed_benchmark(root: Path, runs: int, overrides: list[str]) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 2)[2],
+    parser = argparse.ArgumentParser(prog="python -m decap_diff.sweep", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--root", required=True, help="folder of the sweep's runs")
     parser.add_argument("--pack", type=int, default=1, help="runs at once (1: one after another)")

@@ -55,3 +55,14 @@ def test_a_failed_run_is_named_and_the_others_finish(tmp_path):
         run([bad, good], pack=2)
     assert good.summary() is not None
     assert "iteratons" in (bad.run_dir / "train.log").read_text()
+
+
+def test_the_command_line_refuses_what_it_cannot_run(tmp_path, capsys):
+    from decap_diff.sweep import main
+
+    for argv, message in ((["--root", str(tmp_path), "--pack", "0", "train.seed=0,1"], "--pack 0: must be >= 1"),
+                          (["--root", str(tmp_path), "hydra.run.dir=x"], "names each run's folder under --root")):
+        with pytest.raises(SystemExit):
+            main(argv)
+        assert message in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing started
