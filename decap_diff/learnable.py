@@ -7,12 +7,14 @@ horizon), rolls them out through ``decap_diff.sim.diff`` (Featherstone under ``w
 ``dL^/dw = (dL/dw) / L(0)``, the gradient of the tracking error relative to the prior-free one, to
 :meth:`LearnableSchedule.update_from_gradient`. ``priors`` never imports ``sim``: the gradient crosses here.
 
-Limits: the policy's action and the reference are held over the horizon (no closed loop), and the twin is not
-calibrated to the training simulator (Featherstone vs MuJoCo-Warp).
+The twin takes the training simulator's armature floor (``sim.min_armature``), holds its torque over one training
+step and reads its figures from ``train.learnable.twin`` (fitted by ``python -m decap_diff.sim.sysid``).
+Limits: the policy's action and the reference are held over the horizon (no closed loop).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -44,15 +46,21 @@ class ScheduleUpdater:
             raise ValueError(f"train.learnable.horizon_s={cfg.horizon_s}: must lie in (0, {MAX_HORIZON_S}] s (longer "
                              "differentiable rollouts through contact give gradients that finite differences do not "
                              "confirm)")
+        from decap_diff.sim.sysid import training_step_figures
+
         self.env = env
         self.cfg = cfg
         group_count = env.schedule.group_count
-        steps = max(1, int(round(cfg.horizon_s / cfg.dt)))
+        twin = dataclasses.asdict(cfg.twin)
+        step = training_step_figures(env.sim_cfg, cfg.dt) if twin.pop("match_training_step") else {
+            "min_armature": env.sim_cfg.min_armature}
+        every = step.get("loss_every", 1)
+        steps = max(1, int(round(cfg.horizon_s / cfg.dt / every))) * every
         control_substeps = max(1, int(round(env.sim_cfg.control_dt / cfg.dt)))
         self.rollout = DiffRollout(
             env.spec,
             DiffCfg(device=str(env.model.device), world_count=cfg.worlds, dt=cfg.dt, steps=steps,
-                    control_substeps=control_substeps),
+                    control_substeps=control_substeps, **twin, **step),
             joint_group=env.joint_groups(group_count) if group_count > 1 else None,
         )
         self.generator = torch.Generator(device="cpu").manual_seed(seed)

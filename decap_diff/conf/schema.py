@@ -73,6 +73,35 @@ class CollectCfg:
 
 
 @dataclass
+class TwinCfg:
+    """The differentiable twin's physical figures (``sim.diff.DiffCfg``), fitted to the training simulator by
+    ``python -m decap_diff.sim.sysid robot=<robot>``, which writes them into the robot's config.
+
+    Attributes:
+        contact_ke: Contact normal stiffness [N/m].
+        contact_kd: Contact normal damping (compression only) [N·s/m].
+        contact_kf: Viscous friction slope below the Coulomb limit [N·s/m].
+        contact_mu: Coulomb friction coefficient; ``None`` takes the spec's.
+        armature_scale: Factor on every actuated joint's armature (after the ``sim.min_armature`` floor).
+        joint_damping: Viscous joint damping [N·m·s/rad]; ``None`` keeps the spec's.
+        joint_friction: Smoothed Coulomb joint friction [N·m] (0: none).
+        friction_velocity: Joint speed [rad/s] of the friction's tanh smoothing.
+        match_training_step: Hold the twin's torque over one training step, sample its loss after each and read its
+            angles with the half-step lead of the training simulator's integrator (``sysid.training_step_figures``).
+    """
+
+    contact_ke: float = 2.0e4
+    contact_kd: float = 0.0
+    contact_kf: float = 500.0
+    contact_mu: float | None = None
+    armature_scale: float = 1.0
+    joint_damping: float | None = None
+    joint_friction: float = 0.0
+    friction_velocity: float = 0.1
+    match_training_step: bool = True
+
+
+@dataclass
 class LearnableUpdateCfg:
     """How the learnable schedule gets its gradient from differentiable rollouts (``sim/diff.py``).
 
@@ -81,12 +110,14 @@ class LearnableUpdateCfg:
         worlds: Worlds of the differentiable rollout (states sampled from the training worlds).
         horizon_s: Rollout horizon [s], at most 0.2.
         dt: Rollout physics step [s] (<= 0.0005 for accurate gradients).
+        twin: The twin's figures (a robot config's calibrated block sets them).
     """
 
     interval: int = 10
     worlds: int = 8
     horizon_s: float = 0.05
     dt: float = 0.0005
+    twin: TwinCfg = field(default_factory=TwinCfg)
 
 
 @dataclass

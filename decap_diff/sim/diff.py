@@ -147,6 +147,22 @@ class DiffCfg:
         height_weight: Weight of the base-height term in the loss [rad²/m²]; 0 disables it.
         private_mass_matrix: Give every step its own copy of the solver's mass-matrix scratch buffers (correct
             adjoints; costs memory of about ``steps * world_count`` mass matrices and Jacobians).
+        torque_hold: Physics steps the DecAP torque is held after it is computed (zero-order hold): 10 at dt 0.5 ms
+            reproduces the training simulator, which evaluates the law once per 5 ms step; 1 evaluates it every step.
+        loss_every: Physics steps between loss samples: 10 at dt 0.5 ms samples the states the training simulator
+            has (after each of its 5 ms steps), so that the twin's loss and MuJoCo-Warp's are the same sum.
+        min_armature: Lower bound on every actuated joint's armature [kg·m²], the training simulator's
+            ``sim.min_armature`` (``go1_decap``: 0.005).
+        armature_scale: Factor on every actuated joint's armature after the floor (a fitted figure, 1: the spec's).
+        joint_damping: Viscous damping of every actuated joint [N·m·s/rad]; ``None`` keeps the spec's.
+        joint_friction: Coulomb friction of every actuated joint [N·m], smoothed as
+            ``joint_friction * tanh(qd / friction_velocity)`` (Featherstone has no joint friction; MuJoCo's is a
+            soft constraint); 0 disables it.
+        friction_velocity: Joint speed [rad/s] over which the smoothed joint friction reaches 76 % of its limit.
+        position_lead: How far [s] the training simulator's joint angles run ahead of the continuous motion: its
+            semi-implicit Euler at step h advances angles with each step's end velocity, so they lead by about
+            ``(h / 2) * (qd - qd_start)``. The twin's law and loss read ``q + position_lead * (qd - qd_start)``;
+            0.0025 matches MuJoCo-Warp at 5 ms (early joint error 5-8x smaller), 0 reads the twin's own angles.
     """
 
     device: str = ""
@@ -164,6 +180,14 @@ class DiffCfg:
     collide_every: int = 1
     height_weight: float = 0.0
     private_mass_matrix: bool = True
+    torque_hold: int = 1
+    loss_every: int = 1
+    min_armature: float = 0.0
+    armature_scale: float = 1.0
+    joint_damping: float | None = None
+    joint_friction: float = 0.0
+    friction_velocity: float = 0.1
+    position_lead: float = 0.0
 
     @property
     def horizon(self) -> float:
@@ -183,15 +207,23 @@ class DiffCfg:
                 f"dt must lie in (0, {MAX_DT}] s for tape gradients to match finite differences, got {self.dt} "
                 "(at 0.002 s they were measured 36x off)"
             )
-        for name in ("world_count", "steps", "control_substeps", "contacts_per_world", "collide_every"):
+        for name in ("world_count", "steps", "control_substeps", "contacts_per_world", "collide_every", "torque_hold",
+                     "loss_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("contact_ke", "contact_kd", "contact_kf", "contact_gap", "height_weight"):
+        if self.steps % self.loss_every:
+            raise ValueError(f"steps ({self.steps}) must be a multiple of loss_every ({self.loss_every})")
+        for name in ("contact_ke", "contact_kd", "contact_kf", "contact_gap", "height_weight", "min_armature",
+                     "armature_scale", "joint_friction", "position_lead"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
         if self.contact_mu is not None and not self.contact_mu >= 0.0:
             raise ValueError(f"contact_mu must be >= 0, got {self.contact_mu}")
+        if self.joint_damping is not None and not self.joint_damping >= 0.0:
+            raise ValueError(f"joint_damping must be >= 0, got {self.joint_damping}")
+        if not self.friction_velocity > 0.0:
+            raise ValueError(f"friction_velocity must be > 0, got {self.friction_velocity}")
         return self
 
 
@@ -202,6 +234,9 @@ class DiffCfg:
 def decap_torque_kernel(
     joint_q: wp.array[float],
     joint_qd: wp.array[float],
+    joint_qd_now: wp.array[float],
+    joint_qd_start: wp.array[float],
+    lead: float,
     q_index: wp.array2d[int],
     qd_index: wp.array2d[int],
     joint_group: wp.array[int],
@@ -213,29 +248,47 @@ def decap_torque_kernel(
     kd: wp.array[float],
     tau_offset: wp.array[float],
     tau_limit: wp.array[float],
+    friction: float,
+    friction_velocity: float,
     joint_f: wp.array[float],
 ):
-    """DecAP torque of joint j in world w [N·m] into ``joint_f``; launch dim (world_count, dof_count)."""
+    """DecAP torque of joint j in world w [N·m] into ``joint_f``; launch dim (world_count, dof_count).
+
+    The law reads ``joint_q`` / ``joint_qd`` (the state its held torque was computed from), the angle as the
+    training simulator would see it, ``q + lead * (qd - qd_start)`` (see ``DiffCfg.position_lead``); the smoothed
+    joint friction ``-friction * tanh(qd / friction_velocity)`` reads the current velocities ``joint_qd_now``.
+    """
     w, j = wp.tid()
-    q = joint_q[q_index[w, j]]
     qd = joint_qd[qd_index[w, j]]
+    q = joint_q[q_index[w, j]] + lead * (qd - joint_qd_start[qd_index[w, j]])
     prior = pd_torque(q_ref[segment, w, j], q, qd, kp[j], kd[j])
     tau_ff = tau_policy[segment, w, j] + tau_offset[j]
-    joint_f[qd_index[w, j]] = applied_torque(tau_ff, prior, weight[joint_group[j]], 1.0, tau_limit[j])
+    tau = applied_torque(tau_ff, prior, weight[joint_group[j]], 1.0, tau_limit[j])
+    if friction > 0.0:
+        tau -= friction * wp.tanh(joint_qd_now[qd_index[w, j]] / friction_velocity)
+    joint_f[qd_index[w, j]] = tau
 
 
 @wp.kernel
 def joint_tracking_l2_kernel(
     joint_q: wp.array[float],
+    joint_qd: wp.array[float],
+    joint_qd_start: wp.array[float],
+    lead: float,
     q_index: wp.array2d[int],
+    qd_index: wp.array2d[int],
     segment: int,
     q_ref: wp.array3d[float],
     scale: float,
     loss: wp.array[float],
 ):
-    """Add ``scale * (q - q_ref)²`` of joint j in world w to ``loss[0]``; launch dim (world_count, dof_count)."""
+    """Add ``scale * (q - q_ref)²`` of joint j in world w to ``loss[0]``; launch dim (world_count, dof_count).
+
+    ``q`` is read as the training simulator would see it, ``q + lead * (qd - qd_start)``.
+    """
     w, j = wp.tid()
-    error = joint_q[q_index[w, j]] - q_ref[segment, w, j]
+    i = qd_index[w, j]
+    error = joint_q[q_index[w, j]] + lead * (joint_qd[i] - joint_qd_start[i]) - q_ref[segment, w, j]
     wp.atomic_add(loss, 0, scale * error * error)
 
 
@@ -334,10 +387,8 @@ class DiffRollout:
         self.model, self.layout = build_model(spec, sim_cfg, requires_grad=True)
         model = self.model
         self.device = model.device
-        mu = spec.friction if cfg.contact_mu is None else cfg.contact_mu
-        for array, value in ((model.shape_material_ke, cfg.contact_ke), (model.shape_material_kd, cfg.contact_kd),
-                             (model.shape_material_kf, cfg.contact_kf), (model.shape_material_mu, mu)):
-            array.fill_(value)
+        self._armature = model.joint_armature.numpy().copy()  # the spec's; _apply_figures floors and scales it
+        self._apply_figures()
 
         self.solver = newton.solvers.SolverFeatherstone(model)
         self.pipeline = newton.CollisionPipeline(
@@ -401,6 +452,27 @@ class DiffRollout:
         return self.layout.dof_count
 
     # --- public API ---
+
+    FIGURES: tuple[str, ...] = ("contact_ke", "contact_kd", "contact_kf", "contact_mu", "min_armature",
+                                "armature_scale", "joint_damping", "joint_friction", "friction_velocity",
+                                "position_lead", "torque_hold", "loss_every")
+    """The figures of :class:`DiffCfg` that :meth:`set_figures` changes without a rebuild."""
+
+    def set_figures(self, **figures) -> None:
+        """Change contact, armature and joint figures (names in :attr:`FIGURES`) for the following rollouts.
+
+        Raises:
+            ValueError: For a name outside :attr:`FIGURES` or an invalid value.
+        """
+        import dataclasses
+
+        unknown = sorted(set(figures) - set(self.FIGURES))
+        if unknown:
+            raise ValueError(f"cannot set {unknown}; figures: {', '.join(self.FIGURES)}")
+        self.cfg = dataclasses.replace(self.cfg, **figures).validate()
+        self._apply_figures()
+        self.solver._update_kinematic_state()  # Featherstone caches the effective armature
+
 
     def loss_and_grad(
         self,
@@ -503,12 +575,48 @@ class DiffRollout:
         return (state.joint_q.numpy().reshape(shape_q).astype(np.float64),
                 state.joint_qd.numpy().reshape(shape_qd).astype(np.float64))
 
+    def joint_angle_trajectory(self, every: int = 1) -> np.ndarray:
+        """Actuated joint angles of the latest rollout as the loss reads them (with ``cfg.position_lead``) [rad].
+
+        Returns:
+            Shape (T / every + 1, W, J): the start, then after every ``every``-th physics step.
+        """
+        W = self.world_count
+        states = self.states[::every]
+        qd0 = self.states[0].joint_qd.numpy().reshape(W, -1)[:, FREE_DOFS:]
+        q = np.stack([s.joint_q.numpy().reshape(W, -1)[:, FREE_COORDS:] for s in states])
+        qd = np.stack([s.joint_qd.numpy().reshape(W, -1)[:, FREE_DOFS:] for s in states])
+        return (q + self.cfg.position_lead * (qd - qd0)).astype(np.float64)
+
     def joint_q_trajectory(self) -> np.ndarray:
         """Joint coordinates of the latest rollout, shape (T + 1, W, 7 + J): start state, then after each step."""
         shape = (self.world_count, self.coord_count)
         return np.stack([state.joint_q.numpy().reshape(shape) for state in self.states]).astype(np.float64)
 
     # --- internals ---
+
+    def _apply_figures(self) -> None:
+        """Write the configured contact materials, armature and joint damping into the model."""
+        cfg, model, spec = self.cfg, self.model, self.spec
+        mu = spec.friction if cfg.contact_mu is None else cfg.contact_mu
+        for array, value in ((model.shape_material_ke, cfg.contact_ke), (model.shape_material_kd, cfg.contact_kd),
+                             (model.shape_material_kf, cfg.contact_kf), (model.shape_material_mu, mu)):
+            array.fill_(value)
+        actuated = np.zeros(model.joint_dof_count, dtype=bool)
+        actuated[self._qd_actuated()] = True
+        armature = np.where(actuated, np.maximum(self._armature, cfg.min_armature) * cfg.armature_scale,
+                            self._armature)
+        model.joint_armature.assign(armature.astype(np.float32))
+        if cfg.joint_damping is not None:
+            damping = model.joint_damping.numpy()
+            damping[actuated] = cfg.joint_damping
+            model.joint_damping.assign(damping)
+
+    def _qd_actuated(self) -> np.ndarray:
+        """Indices of the actuated joints' DoFs in ``joint_qd`` over all worlds, shape (W * J,)."""
+        world_qd = np.arange(self.world_count)[:, None] * self.layout.dof_count
+        return (world_qd + FREE_DOFS + np.arange(self.dof_count)).reshape(-1)
+
 
     def _forward(self, tape) -> float:
         """Runs the rollout from ``states[0]`` (recording kernels on ``tape`` unless ``None``); returns the loss."""
@@ -519,8 +627,9 @@ class DiffRollout:
         state0 = self.states[0]
         newton.eval_fk(self.model, state0.joint_q, state0.joint_qd, state0)
         recording = tape if tape is not None else contextlib.nullcontext()
-        joint_scale = 1.0 / (cfg.steps * self.world_count * self.dof_count)
-        height_scale = cfg.height_weight / (cfg.steps * self.world_count)
+        samples = cfg.steps // cfg.loss_every
+        joint_scale = 1.0 / (samples * self.world_count * self.dof_count)
+        height_scale = cfg.height_weight / (samples * self.world_count)
         for k in range(cfg.steps):
             segment = k // cfg.control_substeps
             state_in, state_out = self.states[k], self.states[k + 1]
@@ -531,9 +640,14 @@ class DiffRollout:
             if k % cfg.collide_every == 0:
                 self._collide(state_in, contacts)
             with recording:
-                self._step(state_in, state_out, self.controls[k], contacts, segment, collide=False)
+                held = self.states[k - k % cfg.torque_hold]
+                self._step(state_in, state_out, self.controls[k], contacts, segment, collide=False, held=held,
+                           start=state0)
+                if (k + 1) % cfg.loss_every:
+                    continue
                 wp.launch(joint_tracking_l2_kernel, dim=(self.world_count, self.dof_count),
-                          inputs=[state_out.joint_q, self._q_index, segment, self._q_ref, joint_scale],
+                          inputs=[state_out.joint_q, state_out.joint_qd, state0.joint_qd, cfg.position_lead,
+                                  self._q_index, self._qd_index, segment, self._q_ref, joint_scale],
                           outputs=[self._loss], device=self.device)
                 if cfg.height_weight > 0.0:
                     wp.launch(base_height_l2_kernel, dim=self.world_count,
@@ -546,16 +660,25 @@ class DiffRollout:
         # backward time without contributing gradient (see the module docstring).
         self.pipeline.collide(state, contacts)
 
-    def _step(self, state_in, state_out, control, contacts, segment: int, collide: bool = True) -> None:
-        """One physics step under the DecAP law: torque kernel into ``control.joint_f``, then the solver."""
+    def _step(self, state_in, state_out, control, contacts, segment: int, collide: bool = True,
+              held=None, start=None) -> None:
+        """One physics step under the DecAP law: torque kernel into ``control.joint_f``, then the solver.
+
+        ``held`` is the state the (held) DecAP torque is computed from (``state_in`` when ``None``), ``start`` the
+        rollout's start state, for ``cfg.position_lead`` (``held`` when ``None``: no lead).
+        """
         if collide:
             self._collide(state_in, contacts)
-        p = self._params
+        held = state_in if held is None else held
+        start = held if start is None else start
+        p, cfg = self._params, self.cfg
         wp.launch(
             decap_torque_kernel,
             dim=(self.world_count, self.dof_count),
-            inputs=[state_in.joint_q, state_in.joint_qd, self._q_index, self._qd_index, self._joint_group, segment,
-                    self._q_ref, self._tau_policy, p["weight"], p["kp"], p["kd"], p["tau_offset"], self._tau_limit],
+            inputs=[held.joint_q, held.joint_qd, state_in.joint_qd, start.joint_qd, cfg.position_lead,
+                    self._q_index, self._qd_index, self._joint_group,
+                    segment, self._q_ref, self._tau_policy, p["weight"], p["kp"], p["kd"], p["tau_offset"],
+                    self._tau_limit, cfg.joint_friction, cfg.friction_velocity],
             outputs=[control.joint_f],
             device=self.device,
         )

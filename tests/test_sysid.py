@@ -1,0 +1,110 @@
+"""The calibrated twin (decap_diff.sim.sysid): training-simulator rollouts, comparison, fit, config (CPU)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+
+from decap_diff.robots import get_spec
+from decap_diff.sim.model import SimCfg, initial_joint_q
+from decap_diff.sim.sysid import (
+    BOUNDS,
+    CONFIG_BEGIN,
+    Comparison,
+    Scenario,
+    TrainingSimRollout,
+    fit,
+    training_states,
+    training_step_figures,
+    write_config,
+)
+
+HORIZON = 0.04  # [s]: 8 training steps, 80 twin steps
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return get_spec("go1")
+
+
+@pytest.fixture(scope="module")
+def sim(spec):
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_WARNING
+    return TrainingSimRollout(spec, SimCfg(device="cpu", world_count=2))
+
+
+@pytest.fixture(scope="module")
+def twin(spec, sim):
+    from decap_diff.sim.diff import DiffCfg, DiffRollout
+
+    step = training_step_figures(sim.sim_cfg, 0.0005)
+    return DiffRollout(spec, DiffCfg(device="cpu", world_count=2, steps=int(round(HORIZON / 0.0005)), **step))
+
+
+def test_training_states_stand_and_repeat(sim):
+    first = training_states(sim, seed=3, horizon_s=HORIZON, settle_s=0.2)
+    again = training_states(sim, seed=3, horizon_s=HORIZON, settle_s=0.2)
+    np.testing.assert_array_equal(first.joint_q, again.joint_q)
+    assert np.all((first.joint_q[:, 2] > 0.2) & (first.joint_q[:, 2] < 0.35))  # on its feet
+    assert first.q_ref.shape == first.tau_policy.shape == (2, 2, 12)  # 8 steps of 5 ms = 2 policy steps
+
+
+def test_step_matched_twin_follows_the_training_simulator_in_the_air(spec, sim, twin):
+    # No contact: joint dynamics alone. Torque held over the 5 ms step, the half-step lead and MuJoCo's 0.2 N·m joint
+    # friction bring the twin within a few mrad (measured 0.002-0.004 rad over 0.1 s); without them 0.006-0.02.
+    rng = np.random.default_rng(0)
+    default_pose = spec.per_joint(spec.default_joint_pos)
+    air = Scenario(joint_q=np.tile(initial_joint_q(spec, 1.0), (2, 1)), joint_qd=np.zeros((2, 18)),
+                   q_ref=default_pose + rng.uniform(-0.1, 0.1, (2, 2, 12)), tau_policy=rng.normal(0, 2.0, (2, 2, 12)))
+    comparison = Comparison(twin, sim, air)
+    twin.set_figures(joint_friction=0.2, friction_velocity=0.05)
+    assert comparison.joint_rmse(0.5) < 0.004
+    ratio = comparison.gradient_ratio(0.5)["ratio"]
+    assert 0.8 < ratio < 1.25, ratio
+
+
+def test_comparison_refuses_a_twin_sampled_off_the_training_step(spec, sim):
+    from decap_diff.sim.diff import DiffCfg, DiffRollout
+
+    twin = DiffRollout(spec, DiffCfg(device="cpu", world_count=2, steps=20))
+    with pytest.raises(ValueError, match="loss_every"):
+        Comparison(twin, sim, training_states(sim, seed=0, horizon_s=0.01, settle_s=0.02))
+
+
+def test_fit_finds_the_minimum_of_a_bowl():
+    target = {"contact_ke": 5.0e4, "joint_friction": 0.2}
+    low, high = BOUNDS["contact_ke"]
+
+    def objective(figures):
+        return (np.log(figures["contact_ke"] / target["contact_ke"]) / np.log(high / low)) ** 2 + (
+            figures["joint_friction"] - target["joint_friction"]) ** 2
+
+    best, history = fit(objective, {"contact_ke": 2.0e4, "joint_friction": 0.0}, names=tuple(target),
+                        max_evaluations=80)
+    assert abs(np.log(best["contact_ke"] / target["contact_ke"])) < 0.1
+    assert abs(best["joint_friction"] - 0.2) < 0.02
+    assert history[0][1] > objective(best)
+
+
+def test_write_config_adds_then_replaces_the_block(tmp_path):
+    path = tmp_path / "robot.yaml"
+    path.write_text("# @package _global_\nenv:\n  robot: go1\n")
+    write_config(path, {"contact_ke": 1.0e4}, "first")
+    write_config(path, {"contact_ke": 3.0e4, "joint_friction": 0.2}, "second")
+    text = path.read_text()
+    assert text.count(CONFIG_BEGIN) == 1 and "first" not in text
+    assert yaml.safe_load(text) == {"env": {"robot": "go1"},
+                                    "train": {"learnable": {"twin": {"contact_ke": 3.0e4, "joint_friction": 0.2}}}}
+    path.write_text("env:\n  robot: go1\ntrain:\n  iterations: 3\n")
+    with pytest.raises(ValueError, match="train"):
+        write_config(path, {"contact_ke": 1.0e4}, "refused")
+
+
+def test_set_figures_refuses_unknown_names_and_bad_values(twin):
+    with pytest.raises(ValueError, match="cannot set"):
+        twin.set_figures(contact_stiffness=1.0)
+    with pytest.raises(ValueError, match="joint_friction"):
+        twin.set_figures(joint_friction=-1.0)
