@@ -469,7 +469,8 @@ def run_controller(policy: DeployPolicy | PolicyBundle, controller: str, cfg: Pl
 
 
 def play(policy: DeployPolicy | PolicyBundle, controllers: Sequence[str], cfg: PlayCfg, source: str = "<bundle>",
-         rerun_path: str | Path | None = None) -> dict[str, Any]:
+         rerun_path: str | Path | None = None, video_path: str | Path | None = None, viewer: str = "none",
+         viser_port: int = 8080) -> dict[str, Any]:
     """Roll out each controller of a checked policy and return the play report (the ``--json`` document).
 
     Args:
@@ -478,6 +479,10 @@ def play(policy: DeployPolicy | PolicyBundle, controllers: Sequence[str], cfg: P
         cfg: Play settings.
         source: The policy's file.
         rerun_path: Write a rerun recording of the first world of every controller here.
+        video_path: Write an MP4 of the first world of every controller here
+            (:class:`decap_diff.viewers.VideoRecorder`).
+        viewer: Show the first world live: ``viser`` (a web page on ``viser_port``), ``gl`` (a window) or ``none``.
+        viser_port: Port of the viser viewer.
 
     Returns:
         ``format``, ``version``, ``policy`` (source, robot, networks, prior), ``settings``, ``records`` (one per
@@ -500,13 +505,20 @@ def play(policy: DeployPolicy | PolicyBundle, controllers: Sequence[str], cfg: P
                                  info=f"policy {source}\nsimulator newton\nrobot {policy.robot}\ncontrollers "
                                       f"{', '.join(controllers)}\ncommand range {tuple(command_range)}\n"
                                       f"DecAP prior at export: {prior}")
+    from decap_diff import viewers
+    from decap_diff.deploy.recording import Recorders
+
+    recorders = Recorders([r for r in (recorder,) if r is not None])
+    if video_path is not None:
+        recorders.recorders.append(viewers.VideoRecorder(video_path, policy.control_dt))
+    if viewer != "none":
+        recorders.recorders.append(viewers.LiveRecorder(viewer, policy.control_dt, viser_port))
     runs = []
     try:
         for controller in controllers:
-            runs.append(run_controller(policy, controller, cfg, recorder))
+            runs.append(run_controller(policy, controller, cfg, recorders if recorders.recorders else None))
     finally:
-        if recorder is not None:
-            recorder.finish()
+        recorders.finish()
     records = [r for run in runs for r in run.records]
     min_height = cfg.min_base_height if cfg.min_base_height is not None else collapse_height(spec)
     return {
@@ -525,7 +537,8 @@ def play(policy: DeployPolicy | PolicyBundle, controllers: Sequence[str], cfg: P
                      "command_file": (None if cfg.command_segments is None
                                       else loop.schedule_record(cfg.command_segments)),
                      "max_tilt": cfg.max_tilt, "min_base_height": min_height, "contact": "MuJoCo-Warp",
-                     "rerun": None if rerun_path is None else str(rerun_path)},
+                     "rerun": None if rerun_path is None else str(rerun_path),
+                     "video": None if video_path is None else str(video_path)},
         "records": records,
         "aggregates": aggregate(records),
         "performance": {run.controller: run.timing for run in runs},
@@ -556,11 +569,18 @@ def build_parser() -> argparse.ArgumentParser:
         "deployment loop verify/drake_rollout.py runs in Drake: the same commands, falls and outcomes. Prints a table\n"
         "per controller (falls, outcomes, tracking, attitude, torque); --json writes the records, --rerun a recording.",
         "  python -m decap_diff.play runs/go1/T/policy.pt --rerun go1.rrd\n"
+        "  python -m decap_diff.play policy.pt --controllers torque --video go1.mp4   # headless MP4\n"
         "  python -m decap_diff.play policy.pt --controllers torque --commands constant:0.4,0,0 --worlds 4\n"
         "  python -m decap_diff.play policy.pt --commands walk.yaml   # segments: [{duration_s: 3, vx: 0.4}, ...]\n"
         "  python -m decap_diff.play policy.onnx --sidecar policy.yaml --terrain boards --level 1")
     cli.add_rollout_arguments(parser)
     parser.add_argument("--rerun", help="write a rerun recording (.rrd) of the first world of every controller")
+    parser.add_argument("--video", help="write an MP4 of the first world of every controller, rendered headless by "
+                        "Newton's GL viewer (needs the viewer extra and an EGL library)")
+    parser.add_argument("--viewer", default="none", choices=("none", "viser", "gl"),
+                        help="watch the first world live in Newton's viser (web page) or GL (window) viewer, at "
+                        "real-time speed (none)")
+    parser.add_argument("--viser-port", type=cli.positive(int), default=8080, help="port of --viewer viser (8080)")
     parser.add_argument("--worlds", type=cli.positive(int), default=1,
                         help="parallel worlds per controller; world i uses seed SEED + i (1)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first world (0)")
@@ -578,6 +598,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 success, 2 bad input)."""
     from decap_diff.deploy import cli
+    from decap_diff.viewers import ViewerUnavailable
 
     args = build_parser().parse_args(argv)
     cli.start(args)  # one torch thread: torch's pool contends with Warp's CPU kernels (a 40x slowdown on 2 cores)
@@ -597,12 +618,19 @@ def main(argv: list[str] | None = None) -> int:
                   terrain=args.terrain, level=args.level, terrain_size=args.terrain_size,
                   terrain_seed=args.terrain_seed, constant_command=args.commands.constant,
                   command_segments=args.commands.segments)
-    report = play(policy, controllers, cfg, str(args.policy), args.rerun)
+    try:
+        report = play(policy, controllers, cfg, str(args.policy), args.rerun, args.video, args.viewer,
+                      args.viser_port)
+    except ViewerUnavailable as err:  # its message says why and what works instead
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     print(summary_table(report))
     if args.json:
         print(f"json: {write_json(args.json, report)}")
     if args.rerun:
         print(f"rerun recording: {args.rerun} (open it with: rerun {args.rerun})")
+    if args.video:
+        print(f"video: {args.video} (any video player)")
     return 0
 
 

@@ -167,3 +167,33 @@ class RerunRecorder:
             self.stream.flush()
             self.stream.disconnect()
             self.stream = None
+
+
+class Recorders:
+    """Several recorders fed as one (a rerun file, a video and a live viewer at once)."""
+
+    def __init__(self, recorders: Sequence) -> None:
+        self.recorders = list(recorders)
+
+    def begin(self, sim, controller: str, schedule: Sequence[CommandSegment], seed: int) -> None:
+        for recorder in self.recorders:
+            recorder.begin(sim, controller, schedule, seed)
+
+    def log_step(self, sim, controller: str, step) -> None:
+        for recorder in self.recorders:
+            recorder.log_step(sim, controller, step)
+
+    def end(self, controller: str) -> None:
+        for recorder in self.recorders:
+            recorder.end(controller)
+
+    def finish(self) -> None:
+        """Finish every recorder, also when one of them fails (the first failure is raised after)."""
+        failure = None
+        for recorder in self.recorders:
+            try:
+                recorder.finish()
+            except Exception as exc:  # noqa: BLE001 (re-raised below)
+                failure = failure or exc
+        if failure is not None:
+            raise failure
