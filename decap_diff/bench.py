@@ -21,6 +21,7 @@ import time
 from dataclasses import replace
 
 from decap_diff.conf.schema import PPO_UPDATES
+from decap_diff.deploy.cli import positive
 
 
 def _sync(device) -> None:
@@ -178,13 +179,6 @@ def update_comparison(env, repeats: int) -> dict:
     return out
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m decap_diff.bench", description=__doc__.split("\n")[0],
                                      usage="%(prog)s MODE [options] [-- TRAIN_OVERRIDES (packed)]")
@@ -192,16 +186,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--robot", default="go1")
     parser.add_argument("--action-mode", default="decap_torque", choices=("position", "torque", "decap_torque"))
     parser.add_argument("--device", default="", help="cuda, cuda:N or cpu (default: CUDA when present)")
-    parser.add_argument("--worlds", type=_positive_int, default=4096)
-    parser.add_argument("--steps", type=_positive_int, default=200, help="env steps to time (iterations for train)")
-    parser.add_argument("--iterations", type=_positive_int, default=None,
+    parser.add_argument("--worlds", type=positive(int), default=4096)
+    parser.add_argument("--steps", type=positive(int), default=200, help="env steps to time (iterations for train)")
+    parser.add_argument("--iterations", type=positive(int), default=None,
                         help="MuJoCo-Warp solver iterations (default: SimCfg's)")
-    parser.add_argument("--ls-iterations", type=_positive_int, default=None,
+    parser.add_argument("--ls-iterations", type=positive(int), default=None,
                         help="MuJoCo-Warp line-search iterations (default: SimCfg's)")
     parser.add_argument("--update", default="auto", choices=PPO_UPDATES,
                         help="PPO update of train/profile (decap_diff.policies.update)")
     parser.add_argument("--json", default="", help="write the result here")
-    parser.add_argument("--runs", type=_positive_int, default=4, help="packed: runs side by side (4)")
+    parser.add_argument("--runs", type=positive(int), default=4, help="packed: runs side by side (4)")
     parser.add_argument("--root", default="runs/bench_packed", help="packed: folder of the timed runs")
     argv = list(sys.argv[1:] if argv is None else argv)
     # packed: what follows `--` are decap_diff.train overrides

@@ -12,21 +12,11 @@
 # packed` measures packing as it stands.
 set -uo pipefail
 root=${1:-runs/go1_acceptance}; shift || true
-deadline=$(( $(date +%s) + ${BUDGET_S:-1000000} ))
+NAME=acceptance
+source "$(dirname "$0")/budget.sh"
 train=(python -m decap_diff.train robot=go1 "$@")
 main=$root/main
 csv=assets/reference/decap_go1/imitation_data_go1_and_go2.csv
-# resume=true once a run directory exists (train refuses it for a directory without a run): a stage with no
-# checkpoint yet starts from its first iteration, a finished one is skipped (position, collect) or only re-evaluated
-# and re-exported (torque), and summary.json keeps the earlier stages.
-resume() { [ -f "$1/config.yaml" ] && echo resume=true || echo resume=false; }
-finished() { python -c "import json,sys; sys.exit('quality' not in json.load(open(sys.argv[1])))" "$1/summary.json" \
-             2>/dev/null; }
-run() {  # a command under what is left of the budget; stop the script when the budget is spent
-  local left=$(( deadline - $(date +%s) ))
-  [ "$left" -gt 30 ] || { echo "acceptance: budget spent"; exit 3; }
-  timeout "$left" "$@" || { echo "acceptance: stopped ($*)"; exit 3; }
-}
 mkdir -p "$root"
 finished "$main" || run "${train[@]}" stage=all "$(resume "$main")" hydra.run.dir="$main"
 from_main=(position_policy="$main/position/checkpoint.pt")

@@ -8,20 +8,13 @@
 set -uo pipefail
 root=${1:-runs/go1_switch}; shift || true
 position=${POSITION:-experiments/results/go1_h200_shaped/main/position_checkpoint.pt}
-deadline=$(( $(date +%s) + ${BUDGET_S:-1000000} ))
+NAME=switch_robust
+source "$(dirname "$0")/budget.sh"
 train=(python -m decap_diff.train robot=go1 position_policy="$position" train.collect.switch_s=5 "$@")
-resume() { [ -f "$1/config.yaml" ] && echo resume=true || echo resume=false; }
-finished() { python -c "import json,sys; sys.exit('quality' not in json.load(open(sys.argv[1])))" "$1/summary.json" \
-             2>/dev/null; }
-run() {  # a command under what is left of the budget; stop the script when the budget is spent
-  local left=$(( deadline - $(date +%s) ))
-  [ "$left" -gt 30 ] || { echo "switch_robust: budget spent"; exit 3; }
-  timeout "$left" "$@" || { echo "switch_robust: stopped ($*)"; exit 3; }
-}
 mkdir -p "$root"
 if ! finished "$root/switch"; then
   run "${train[@]}" stage=collect "$(resume "$root/switch")" hydra.run.dir="$root/switch"
-  run "${train[@]}" stage=torque resume=true hydra.run.dir="$root/switch"
+  run "${train[@]}" stage=torque randomization=none resume=true hydra.run.dir="$root/switch"  # plain (go1 now defaults to robust)
 fi
 if ! finished "$root/robust"; then
   run "${train[@]}" stage=torque randomization=robust imitation="$root/switch/imitation.npz" \
