@@ -8,10 +8,9 @@ every combination is one run in ``ROOT/<the swept values>`` with its own log ``t
 runs going at once. Whether that gains throughput depends on how idle one run leaves the machine: three torque
 stages side by side on one H200 (rsl-rl-lib's update) gained nothing over one after another;
 ``python -m decap_diff.bench packed`` measures it. Each run is its own process with its own seed, so a packed run
-computes what it computes alone
-(bit for bit on the CPU; on a GPU up to the nondeterminism of atomic sums, ``python -m decap_diff.bench packed``
-measures it). A finished run is skipped and an interrupted one resumed, so a sweep spread over several sessions
-is the same command again.
+computes what it computes alone: bit for bit on the CPU (``tests/test_sweep.py``), on a GPU up to the
+nondeterminism of its atomic sums (the benchmark reports the difference). A finished run is skipped and an
+interrupted one resumed, so a sweep spread over several sessions is the same command again.
 """
 
 from __future__ import annotations
@@ -26,7 +25,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-LAST_STAGE = {"all": "torque", "position": "position", "collect": "position", "torque": "torque"}
+LAST_STAGE = {"all": "torque", "position": "position", "collect": "collect", "torque": "torque"}
 """The stage whose entry in ``summary.json`` marks a run with ``stage=<key>`` finished."""
 
 
