@@ -9,7 +9,9 @@ horizon), rolls them out through ``decap_diff.sim.diff`` (Featherstone under ``w
 
 The twin takes the training simulator's armature floor (``sim.min_armature``), holds its torque over one training
 step and reads its figures from ``train.learnable.twin`` (fitted by ``python -m decap_diff.sim.sysid``).
-Limits: the policy's action and the reference are held over the horizon (no closed loop).
+The reference follows each world's episode step over the horizon, and with ``train.learnable.closed_loop`` (the
+default) the actor acts at every policy step on the twin's observation (its torque an input of the tape: dL/dw
+includes the policy's reaction, not its derivative w.r.t. the state); otherwise its current action is held.
 """
 
 from __future__ import annotations
@@ -21,10 +23,25 @@ import numpy as np
 import torch
 
 from decap_diff.conf.schema import LearnableUpdateCfg
+from decap_diff.sim.model import FREE_COORDS, FREE_DOFS
 
 MAX_HORIZON_S = 0.2
 """Longest differentiable horizon [s]: past it the tape's gradients of contact-rich standing drift from finite
 differences (30-45 % at 0.5 s, ``python -m decap_diff.sim.diff --check``)."""
+
+TWIN_OBS = ("projected_gravity", "commands", "joint_pos_rel", "joint_vel", "last_action")
+"""Observation terms the closed-loop update builds from the twin's state (no noise; commands held)."""
+
+
+def projected_gravity(quaternion_xyzw: torch.Tensor) -> torch.Tensor:
+    """Unit gravity (0, 0, -1) in the base frame, shape (W, 3), from the base quaternion (x, y, z, w), (W, 4)."""
+    u, w = quaternion_xyzw[:, :3], quaternion_xyzw[:, 3:4]
+    g = torch.zeros_like(u)
+    g[:, 2] = -1.0
+    # rotate by the inverse quaternion: v' = v - 2w (u x v) + 2 u x (u x v)
+    uv = torch.linalg.cross(u, g)
+    return g - 2.0 * w * uv + 2.0 * torch.linalg.cross(u, uv)
+
 
 SNR_WINDOW = 10
 """Updates over which the gradient's signal-to-noise ratio |mean| / std is logged (``Learnable/grad_snr_g<g>``)."""
@@ -66,20 +83,61 @@ class ScheduleUpdater:
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
         self._history: list[np.ndarray] = []  # the last SNR_WINDOW relative gradients
 
+    def _torque(self, action: torch.Tensor) -> torch.Tensor:
+        """The policy torque [N·m] of raw actions, shape (W, J), as the env applies it."""
+        env = self.env
+        return torch.clamp(action, -env.cfg.action_clip, env.cfg.action_clip) * env.cfg.torque_action_scale
+
+    def _closed_loop(self, actor, action: torch.Tensor, commands: torch.Tensor):
+        """The actor as the twin's policy: its action at every policy step from the twin's observation."""
+        from tensordict import TensorDict
+
+        from decap_diff.deploy.terms import build_observation
+
+        env = self.env
+        layout = env.observation_layout()
+        unsupported = [term["name"] for term in layout if term["name"] not in TWIN_OBS]
+        if unsupported:
+            raise ValueError(f"closed-loop learnable updates observe {list(TWIN_OBS)}; the policy also observes "
+                             f"{unsupported} (set train.learnable.closed_loop=false)")
+        default_pose = torch.as_tensor(env.spec.per_joint(env.spec.default_joint_pos), dtype=torch.float32)
+        last = {"action": action.detach().cpu().float()}
+
+        def policy(segment: int, joint_q: np.ndarray, joint_qd: np.ndarray) -> np.ndarray:
+            q = torch.as_tensor(joint_q, dtype=torch.float32)
+            terms = {"projected_gravity": projected_gravity(q[:, 3:7]), "commands": commands.cpu().float(),
+                     "joint_pos_rel": q[:, FREE_COORDS:] - default_pose,
+                     "joint_vel": torch.as_tensor(joint_qd[:, FREE_DOFS:], dtype=torch.float32),
+                     "last_action": last["action"]}
+            obs = build_observation(layout, terms, clip=env.cfg.obs_clip).to(env.torch_device)
+            with torch.inference_mode():
+                action = actor(TensorDict({"policy": obs}, batch_size=[obs.shape[0]]))
+            last["action"] = action.detach().cpu().float()
+            return self._torque(action).cpu().numpy()
+
+        return policy
+
     def update(self, actor, schedule) -> dict[str, float]:
         """One schedule update from the current policy; returns scalars for TensorBoard."""
         env = self.env
         t0 = time.perf_counter()
         worlds = torch.randperm(env.num_envs, generator=self.generator)[: self.cfg.worlds].to(env.torch_device)
+        segments = self.rollout.cfg.segment_count
         with torch.inference_mode():
             action = actor(env.get_observations())[worlds]
-            tau = torch.clamp(action, -env.cfg.action_clip, env.cfg.action_clip) * env.cfg.torque_action_scale
-            q_ref = env.reference_at(env.ref_q)[worlds]
+            tau = self._torque(action)
+            # the reference of every policy step of the horizon, each world at its own episode step onwards
+            q_ref = torch.stack([env.reference_at(env.ref_q, lag=-s)[worlds] for s in range(segments)])
+            tau = tau.expand(segments, -1, -1).clone()
             joint_q, joint_qd = env.joint_q[worlds], env.joint_qd[worlds]
+            commands = env.commands[worlds].clone()
+        policy = self._closed_loop(actor, action, commands) if self.cfg.closed_loop else None
         weight = schedule.weight(env.global_step)
         weights = weight.detach().cpu().numpy() if isinstance(weight, torch.Tensor) else np.array([weight])
-        loss, grads = self.rollout.loss_and_grad(joint_q, joint_qd, q_ref, tau, weights, wrt=("weight",))
-        prior_free = self.rollout.loss(joint_q, joint_qd, q_ref, tau, np.zeros_like(weights))
+        loss, grads = self.rollout.loss_and_grad(joint_q, joint_qd, q_ref, tau, weights, wrt=("weight",),
+                                                 policy=policy)
+        policy = self._closed_loop(actor, action, commands) if self.cfg.closed_loop else None
+        prior_free = self.rollout.loss(joint_q, joint_qd, q_ref, tau, np.zeros_like(weights), policy=policy)
         relative = np.atleast_1d(grads["weight"]) / max(prior_free, 1e-12)
         schedule.update_from_gradient(env.global_step, relative if weights.size > 1 else float(relative[0]))
         self._history = (self._history + [relative])[-SNR_WINDOW:]

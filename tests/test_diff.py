@@ -196,3 +196,54 @@ def test_gradient_of_the_policy_torque_sequence(rollout, scenario):
     minus = rollout.loss(s["joint_q"], s["joint_qd"], s["q_ref"], tau - eps * direction, WEIGHT)
     finite = (plus - minus) / (2 * eps)
     assert float(np.sum(gradient * direction)) == pytest.approx(finite, rel=0.05)
+
+
+def test_random_directions_match_central_differences(spec):
+    # Representative subset of `python -m decap_diff.sim.diff --check --random-directions` (0.05 s, standing): the
+    # prior's weight, the policy's torque sequence, the start velocities and the contact figures, each along a seeded
+    # random direction, at a 3 % relative step.
+    from decap_diff.sim.diff import random_direction_check
+
+    rollout = DiffRollout(spec, DiffCfg(device="cpu", world_count=2, steps=100))
+    check = random_direction_check(rollout, standing_scenario(rollout), weights=WEIGHT, rel_eps=0.03,
+                                   wrt=("weight", "tau_policy", "joint_qd", "contact_ke", "contact_kf"))
+    errors = {name: entry["rel_error"] for name, entry in check["params"].items()}
+    assert max(errors.values()) <= TOLERANCE, errors
+    assert rollout.cfg.contact_ke == DiffCfg().contact_ke  # the finite differences put the figure back
+
+
+def test_closed_loop_policy_gradient_reaches_the_actor(rollout, scenario):
+    """A torch policy called at each policy step inside the rollout: its parameter gets dL/dtau chained through
+    every torque it produced. Here the torque depends on the parameter only (tau_s = theta * c_s), so the closed loop
+    is an open loop with that sequence and central differences of L(theta) check the chained gradient."""
+    import torch
+
+    from decap_diff.sim.diff import rollout_loss
+
+    s = scenario
+    segments = rollout.cfg.segment_count  # 5 policy steps in 0.1 s
+    # torques mostly along the tape's dL/dtau (a random pattern changes the loss below float32 resolution)
+    _, grads = rollout.loss_and_grad(s["joint_q"], s["joint_qd"], s["q_ref"], None, WEIGHT, wrt=("tau_policy",))
+    along = grads["tau_policy"] / np.abs(grads["tau_policy"]).max()
+    pattern = torch.as_tensor(2.0 * along + 0.2 * np.random.default_rng(4).normal(0.0, 1.0, along.shape))
+    theta = torch.tensor(1.0, dtype=torch.float64, requires_grad=True)
+    calls = []
+
+    def policy(segment, joint_q, joint_qd):
+        calls.append(segment)
+        assert joint_q.shape == (2, 19) and joint_qd.shape == (2, 18)
+        return theta * pattern[segment]
+
+    loss = rollout_loss(rollout, s["joint_q"], s["joint_qd"], s["q_ref"], theta * pattern[0], weights=WEIGHT,
+                        policy=policy)
+    loss.backward()
+    assert calls == list(range(1, segments))
+    np.testing.assert_allclose(rollout.policy_torques(), pattern.numpy(), rtol=1e-6, atol=1e-6)
+    eps = 0.05
+
+    def open_loop(value):
+        return rollout.loss(s["joint_q"], s["joint_qd"], s["q_ref"], value * pattern.numpy(), WEIGHT)
+
+    assert float(loss.detach()) == pytest.approx(open_loop(1.0), rel=1e-6)
+    finite = (open_loop(1.0 + eps) - open_loop(1.0 - eps)) / (2 * eps)
+    assert float(theta.grad) == pytest.approx(finite, rel=0.05)

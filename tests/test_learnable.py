@@ -143,3 +143,29 @@ def test_the_horizon_is_capped(updater_and_env):
     cfg.train.learnable.horizon_s = 0.5
     with pytest.raises(ConfigError, match="horizon_s"):
         validate(cfg)
+
+
+def test_closed_loop_update_acts_at_every_policy_step_on_the_twin_state(updater_and_env):
+    # 0.04 s = 2 policy steps: the actor acts once on the env's observation, then at the second step of the taped
+    # rollout and of the prior-free one on the twin's observation; its torque differs there (the state moved).
+    updater, env, schedule = updater_and_env
+    assert updater.cfg.closed_loop and updater.rollout.cfg.segment_count == 2
+    calls = []
+
+    def actor(obs):
+        calls.append(obs["policy"].shape)
+        return obs["policy"][:, 18:30]  # the scaled joint velocities as the action
+
+    updater.update(actor, schedule)
+    assert calls == [(2, 42)] * 3
+    torques = updater.rollout.policy_torques()
+    assert not np.allclose(torques[1], torques[0])
+
+
+def test_projected_gravity_of_upright_and_rolled_bases():
+    from decap_diff.learnable import projected_gravity
+
+    half = 0.5**0.5
+    quaternions = torch.tensor([[0.0, 0.0, 0.0, 1.0], [half, 0.0, 0.0, half]])  # upright; rolled +90° about x
+    expected = torch.tensor([[0.0, 0.0, -1.0], [0.0, -1.0, 0.0]])  # rolled: world -z is the base's -y
+    torch.testing.assert_close(projected_gravity(quaternions), expected, atol=1e-6, rtol=0)

@@ -111,6 +111,8 @@ class LearnableUpdateCfg:
         horizon_s: Rollout horizon [s], at most 0.2.
         dt: Rollout physics step [s] (<= 0.0005 for accurate gradients).
         twin: The twin's figures (a robot config's calibrated block sets them).
+        closed_loop: The actor acts at every policy step of the rollout on the twin's observation (else its
+            current action is held over the horizon).
     """
 
     interval: int = 10
@@ -118,6 +120,7 @@ class LearnableUpdateCfg:
     horizon_s: float = 0.05
     dt: float = 0.0005
     twin: TwinCfg = field(default_factory=TwinCfg)
+    closed_loop: bool = True
 
 
 @dataclass

@@ -79,8 +79,12 @@ NON_GRADIENT_SOLVERS: dict[str, str] = {
 PARAMETERS: tuple[str, ...] = ("weight", "kp", "kd", "tau_offset")
 """The prior's parameters :meth:`DiffRollout.loss_and_grad` can differentiate w.r.t. (its ``wrt`` argument)."""
 
-INPUTS: tuple[str, ...] = ("tau_policy",)
-"""Rollout inputs it can differentiate w.r.t. too: the policy's torque sequence, shape (S, W, J)."""
+INPUTS: tuple[str, ...] = ("tau_policy", "joint_q", "joint_qd")
+"""Rollout inputs it can differentiate w.r.t. too: the policy's torque sequence, shape (S, W, J), and the start
+state, shapes (W, 7 + J) and (W, 6 + J)."""
+
+CONTACT_PARAMETERS: tuple[str, ...] = ("contact_ke", "contact_kf")
+"""Contact figures it can differentiate w.r.t. (one value shared by every shape; the gradient is a scalar)."""
 
 MAX_DT = 0.0005
 """Largest physics step [s] whose tape gradients were found to match finite differences."""
@@ -487,6 +491,7 @@ class DiffRollout:
         tau_offset=None,
         height_ref=None,
         wrt: Sequence[str] = ("weight",),
+        policy=None,
     ) -> tuple[float, dict[str, np.ndarray]]:
         """Rolls out on the tape from the given states and returns the loss and its gradients.
 
@@ -504,25 +509,42 @@ class DiffRollout:
             tau_offset: Constant torque added per joint [N·m], shape (J,) or scalar; ``None`` for zeros.
             height_ref: Base-height reference per world [m], shape (W,) or scalar, used when
                 ``cfg.height_weight > 0``; ``None`` keeps each world's start height.
-            wrt: Parameters to return gradients for, from :data:`PARAMETERS` and :data:`INPUTS`.
+            wrt: Parameters to return gradients for, from :data:`PARAMETERS`, :data:`INPUTS` and
+                :data:`CONTACT_PARAMETERS`.
+            policy: Closed loop: ``policy(segment, joint_q, joint_qd) -> tau`` is called at the start of every
+                policy step after the first with the twin's state, shapes (W, 7 + J) and (W, 6 + J), and returns
+                that step's policy torque [N·m], shape (W, J), which replaces ``tau_policy[segment]``. The torque is
+                an input of the tape (its gradient is returned under ``tau_policy``), not a function of the state:
+                dL/dtau chains into the policy's parameters through :func:`rollout_loss`'s bridge, not into the
+                state. ``None`` keeps ``tau_policy`` as given (open loop).
 
         Returns:
             ``(loss, grads)``: the loss [rad²] and, per name in ``wrt``, dL/d(parameter): ``weight`` shape (G,),
             ``kp`` / ``kd`` / ``tau_offset`` shape (J,), ``tau_policy`` shape (S, W, J) (per policy step of the
-            horizon, per world; a torque held over the horizon has the sum over S as its gradient).
+            horizon, per world; a torque held over the horizon has the sum over S as its gradient),
+            ``joint_q`` (W, 7 + J) and ``joint_qd`` (W, 6 + J), ``contact_ke`` / ``contact_kf`` scalars.
         """
-        unknown = [name for name in wrt if name not in PARAMETERS + INPUTS]
+        valid = PARAMETERS + INPUTS + CONTACT_PARAMETERS
+        unknown = [name for name in wrt if name not in valid]
         if unknown:
-            raise ValueError(f"cannot differentiate w.r.t. {unknown}; valid: {', '.join(PARAMETERS + INPUTS)}")
+            raise ValueError(f"cannot differentiate w.r.t. {unknown}; valid: {', '.join(valid)}")
         self._set_inputs(joint_q, joint_qd, q_ref, tau_policy, weights, kp, kd, tau_offset, height_ref)
         tape = self._tape
         start = time.perf_counter()
         try:
-            loss = self._forward(tape)
+            loss = self._forward(tape, policy)
             forward = time.perf_counter() - start
             tape.backward(self._loss)
-            arrays = dict(self._params, tau_policy=self._tau_policy)
-            grads = {name: arrays[name].grad.numpy().astype(np.float64) for name in wrt}
+            state0, model = self.states[0], self.model
+            arrays = dict(self._params, tau_policy=self._tau_policy, joint_q=state0.joint_q,
+                          joint_qd=state0.joint_qd, contact_ke=model.shape_material_ke,
+                          contact_kf=model.shape_material_kf)
+            shapes = {"joint_q": (self.world_count, self.coord_count),
+                      "joint_qd": (self.world_count, self.velocity_count)}
+            grads = {}
+            for name in wrt:
+                grad = arrays[name].grad.numpy().astype(np.float64)
+                grads[name] = grad.sum() if name in CONTACT_PARAMETERS else grad.reshape(shapes.get(name, grad.shape))
             total = time.perf_counter() - start
         finally:
             tape.reset()  # zeroes every gradient the tape touched and forgets the launches, also after an error
@@ -541,11 +563,12 @@ class DiffRollout:
         kd=None,
         tau_offset=None,
         height_ref=None,
+        policy=None,
     ) -> float:
         """The loss of :meth:`loss_and_grad` (same arguments and forward), without recording a tape."""
         self._set_inputs(joint_q, joint_qd, q_ref, tau_policy, weights, kp, kd, tau_offset, height_ref)
         start = time.perf_counter()
-        loss = self._forward(None)
+        loss = self._forward(None, policy)
         self.last_timing = {"forward": time.perf_counter() - start}
         return loss
 
@@ -618,21 +641,32 @@ class DiffRollout:
         return (world_qd + FREE_DOFS + np.arange(self.dof_count)).reshape(-1)
 
 
-    def _forward(self, tape) -> float:
-        """Runs the rollout from ``states[0]`` (recording kernels on ``tape`` unless ``None``); returns the loss."""
+    def policy_torques(self) -> np.ndarray:
+        """The policy torque per policy step of the latest rollout [N·m], shape (S, W, J) (closed loop: as computed)."""
+        return self._tau_policy.numpy().astype(np.float64)
+
+    def _forward(self, tape, policy=None) -> float:
+        """Runs the rollout from ``states[0]`` (recording kernels on ``tape`` unless ``None``); returns the loss.
+
+        With a ``policy`` (see :meth:`loss_and_grad`), each policy step's torque is computed from the twin's state
+        at its start, outside the tape, before that step's kernels are recorded.
+        """
         import newton
 
         cfg = self.cfg
         self._loss.zero_()
         state0 = self.states[0]
-        newton.eval_fk(self.model, state0.joint_q, state0.joint_qd, state0)
         recording = tape if tape is not None else contextlib.nullcontext()
+        with recording:  # taped, so that the start state's gradient includes the first step's contact forces
+            newton.eval_fk(self.model, state0.joint_q, state0.joint_qd, state0)
         samples = cfg.steps // cfg.loss_every
         joint_scale = 1.0 / (samples * self.world_count * self.dof_count)
         height_scale = cfg.height_weight / (samples * self.world_count)
         for k in range(cfg.steps):
             segment = k // cfg.control_substeps
             state_in, state_out = self.states[k], self.states[k + 1]
+            if policy is not None and segment > 0 and k % cfg.control_substeps == 0:
+                self._apply_policy(policy, segment, state_in)
             if self._mass_buffers is not None:
                 for name, array in self._mass_buffers[k].items():
                     setattr(self.solver, name, array)
@@ -654,6 +688,18 @@ class DiffRollout:
                               inputs=[state_out.joint_q, self._z_index, self._height_ref, height_scale],
                               outputs=[self._loss], device=self.device)
         return float(self._loss.numpy()[0])
+
+    def _apply_policy(self, policy, segment: int, state) -> None:
+        """Write ``policy(segment, joint_q, joint_qd)`` [N·m] into the policy torque of ``segment``."""
+        W, J = self.world_count, self.dof_count
+        tau = _as_numpy(policy(segment, state.joint_q.numpy().reshape(W, -1).astype(np.float64),
+                               state.joint_qd.numpy().reshape(W, -1).astype(np.float64)), "policy torque")
+        if tau.shape != (W, J):
+            raise ValueError(f"the policy must return torques of shape ({W}, {J}), got {tau.shape}")
+        # Earlier policy steps' entries are left as they were, so the recorded kernels replay with their inputs.
+        sequence = self._tau_policy.numpy()
+        sequence[segment] = tau
+        self._tau_policy.assign(sequence)
 
     def _collide(self, state, contacts) -> None:
         # Outside any tape: the contact set is piecewise constant, and a recorded collision pass would cost
@@ -777,12 +823,13 @@ class DiffRollout:
 
 
 def rollout_loss(rollout: DiffRollout, joint_q, joint_qd=None, q_ref=None, tau_policy=None, *, weights,
-                 kp=None, kd=None, tau_offset=None, height_ref=None):
-    """The rollout's loss as a torch scalar that backpropagates into the prior's parameters.
+                 kp=None, kd=None, tau_offset=None, height_ref=None, policy=None):
+    """The rollout's loss as a torch scalar that backpropagates into the prior's parameters and the policy.
 
     A ``torch.autograd.Function`` over :meth:`DiffRollout.loss_and_grad`: torch code can compose the loss with
-    anything upstream of the parameters (a schedule's logits, a learned gain scale) and call ``backward()``. The
-    tape runs once in the forward pass, for the parameters that require grad.
+    anything upstream of the parameters (a schedule's logits, a learned gain scale) or of the policy's torques (an
+    actor's weights) and call ``backward()``. The tape runs once in the forward pass, for the inputs that require
+    grad.
 
     Example::
 
@@ -790,47 +837,84 @@ def rollout_loss(rollout: DiffRollout, joint_q, joint_qd=None, q_ref=None, tau_p
         loss = rollout_loss(rollout, joint_q, joint_qd, q_ref, weights=torch.sigmoid(theta))
         loss.backward()  # theta.grad = dL/dw * sigmoid'(theta)
 
+    Closed loop: ``policy(segment, joint_q, joint_qd)`` returns a torch tensor (W, J) [N·m] for each policy step
+    after the first, computed from the twin's state (NumPy, float64) with autograd recording; the tape's dL/dtau of
+    each step then flows into it (``sum_s <dL/dtau_s, tau_s>`` with dL/dtau_s held constant), so the actor's
+    parameters receive the gradient of the loss through every torque it produced, the state treated as given.
+
     Args:
         rollout: The differentiable rollout.
-        joint_q, joint_qd, q_ref, tau_policy, height_ref: As in :meth:`DiffRollout.loss_and_grad` (no gradient).
+        joint_q, joint_qd, q_ref, height_ref: As in :meth:`DiffRollout.loss_and_grad` (no gradient).
+        tau_policy: Policy torque, NumPy or a torch tensor (gradient when it requires grad): shape (J,), (W, J) or
+            (S, W, J); with a ``policy``, entry 0 (or the held torque) is the first step's.
         weights: Prior weight per group, a torch tensor of shape (G,) (or a scalar).
         kp, kd, tau_offset: Torch tensors of shape (J,) or scalars, or None for the defaults; a scalar's gradient
             is the sum over joints.
+        policy: A closed-loop policy returning torch tensors, or ``None`` (open loop).
 
     Returns:
         The loss [rad²], a float64 scalar tensor.
     """
     import torch
 
+    names = PARAMETERS + ("tau_policy",)
+
     def tensor(value):
         return None if value is None else torch.as_tensor(value, dtype=torch.float64)
 
+    produced: dict[int, torch.Tensor] = {}  # the closed-loop policy's torques per policy step, with their graphs
+    captured: dict[str, np.ndarray] = {}  # the tape's dL/dtau_policy, shape (S, W, J)
+
+    def plain_policy(segment: int, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        with torch.enable_grad():  # autograd.Function.forward runs without recording; the policy's graph is needed
+            tau = policy(segment, q, qd)
+        produced[segment] = tau
+        return tau.detach().cpu().numpy()
+
     class _Loss(torch.autograd.Function):
         @staticmethod
-        def forward(ctx, weights, kp, kd, tau_offset):
-            params = dict(zip(PARAMETERS, (weights, kp, kd, tau_offset), strict=True))
+        def forward(ctx, weights, kp, kd, tau_offset, tau_policy):
+            params = dict(zip(names, (weights, kp, kd, tau_offset, tau_policy), strict=True))
             wrt = tuple(name for name, value in params.items() if value is not None and ctx.needs_input_grad[
-                PARAMETERS.index(name)])
+                names.index(name)])
+            if policy is not None and "tau_policy" not in wrt:
+                wrt += ("tau_policy",)
 
             def plain(value):
                 return None if value is None else value.detach().cpu().numpy()
 
-            loss, grads = rollout.loss_and_grad(joint_q, joint_qd, q_ref, tau_policy, plain(weights),
+            loss, grads = rollout.loss_and_grad(joint_q, joint_qd, q_ref, plain(tau_policy), plain(weights),
                                                 kp=plain(kp), kd=plain(kd), tau_offset=plain(tau_offset),
-                                                height_ref=height_ref, wrt=wrt)
+                                                height_ref=height_ref, wrt=wrt,
+                                                policy=plain_policy if policy is not None else None)
             ctx.grads = {}
+            if "tau_policy" in grads:
+                captured["tau_policy"] = grads["tau_policy"]
             for name, grad in grads.items():
                 value = params[name]
+                if value is None:
+                    continue
                 grad = torch.as_tensor(grad, dtype=value.dtype, device=value.device)
+                if name == "tau_policy" and value.dim() < 3:
+                    grad = grad[0] if policy is not None else grad.sum(0)  # a held torque: the sum over steps
+                    grad = grad.sum(0) if value.dim() == 1 else grad
                 ctx.grads[name] = grad.reshape(value.shape) if grad.numel() == value.numel() else \
                     grad.sum().reshape(value.shape)
             return torch.tensor(loss, dtype=torch.float64)
 
         @staticmethod
         def backward(ctx, grad_output):
-            return tuple(grad_output * ctx.grads[name] if name in ctx.grads else None for name in PARAMETERS)
+            return tuple(grad_output * ctx.grads[name] if name in ctx.grads else None for name in names)
 
-    return _Loss.apply(tensor(weights), tensor(kp), tensor(kd), tensor(tau_offset))
+    tau = tau_policy if isinstance(tau_policy, torch.Tensor) else tensor(tau_policy)
+    loss = _Loss.apply(tensor(weights), tensor(kp), tensor(kd), tensor(tau_offset), tau)
+    if not produced:
+        return loss
+    # The torques the policy produced inside the forward: their gradient enters through a surrogate whose value is
+    # zero and whose derivative w.r.t. each torque is the tape's dL/dtau of that step.
+    surrogate = sum(torch.sum((tau_s - tau_s.detach()).double() * torch.as_tensor(
+        captured["tau_policy"][s], dtype=torch.float64, device=tau_s.device)) for s, tau_s in produced.items())
+    return loss + surrogate
 
 
 def standing_scenario(rollout: DiffRollout, seed: int = 0, settle_seconds: float = 0.5,
@@ -848,6 +932,99 @@ def standing_scenario(rollout: DiffRollout, seed: int = 0, settle_seconds: float
     q_ref = joint_q[:, FREE_COORDS:] + rng.uniform(-offset, offset, (rollout.world_count, rollout.dof_count))
     return {"joint_q": joint_q, "joint_qd": joint_qd, "q_ref": q_ref,
             "tau_policy": np.zeros((rollout.world_count, rollout.dof_count))}
+
+
+def drop_scenario(rollout: DiffRollout, seed: int = 0, settle_seconds: float = 0.5, height: float = 0.02,
+                  speed: float = 0.5, offset: float = 0.1) -> dict[str, np.ndarray]:
+    """The standing scenario lifted by ``height`` [m] and falling at ``speed`` [m/s]: the feet land about 30 ms in.
+
+    Returns:
+        As :func:`standing_scenario`.
+    """
+    scenario = standing_scenario(rollout, seed=seed, settle_seconds=settle_seconds, offset=offset)
+    scenario["joint_q"][:, 2] += height
+    scenario["joint_qd"][:] = 0.0
+    scenario["joint_qd"][:, 2] = -speed
+    return scenario
+
+
+SCENARIOS = {"stand": standing_scenario, "drop": drop_scenario}
+"""Gradient-check scenarios by name."""
+
+
+def random_direction_check(
+    rollout: DiffRollout,
+    scenario: dict[str, np.ndarray],
+    weights: float | Sequence[float] = 0.5,
+    wrt: Sequence[str] = PARAMETERS + INPUTS + CONTACT_PARAMETERS,
+    rel_eps: float = 1e-2,
+    seed: int = 0,
+) -> dict:
+    """Tape gradients against central differences along a seeded random unit direction per parameter.
+
+    Along ``u``: ``g·u`` against ``(L(p + eps·u) - L(p - eps·u)) / (2 eps)``. The start state is perturbed in its
+    joint angles (``joint_q``; the base pose and quaternion stay) and in all its velocities (``joint_qd``). Steps:
+    ``eps = rel_eps * max(max|p|, 1)`` in the parameter's unit, except ``joint_q`` (``rel_eps * 0.1`` rad: a
+    larger start offset moves the contact events) and the contact figures (``rel_eps * p``).
+
+    Returns:
+        A JSON-ready dict: ``loss``, per parameter ``tape_along`` / ``fd_along`` / ``eps`` / ``rel_error``, and
+        ``max_rel_error``.
+    """
+    spec = rollout.spec
+    weight = np.broadcast_to(np.asarray(weights, dtype=np.float64).reshape(-1), (rollout.group_count,)).copy()
+    base_inputs = dict(scenario)
+    prior = {"kp": spec.per_joint(spec.prior_kp), "kd": spec.per_joint(spec.prior_kd),
+             "tau_offset": np.zeros(rollout.dof_count)}
+    point = {
+        "weight": weight, **prior,
+        "tau_policy": rollout._per_segment(scenario.get("tau_policy", 0.0), "tau_policy").astype(np.float64),
+        "joint_q": np.asarray(scenario["joint_q"], np.float64),
+        "joint_qd": np.asarray(scenario.get("joint_qd", np.zeros((rollout.world_count, rollout.velocity_count))),
+                               np.float64),
+        "contact_ke": rollout.cfg.contact_ke, "contact_kf": rollout.cfg.contact_kf,
+    }
+
+    def loss_at(name: str, value) -> float:
+        inputs = dict(base_inputs, tau_policy=point["tau_policy"], joint_qd=point["joint_qd"])
+        params = dict(prior)
+        w = weight
+        if name == "weight":
+            w = value
+        elif name in prior:
+            params[name] = value
+        elif name in INPUTS:
+            inputs[name] = value
+        else:
+            rollout.set_figures(**{name: float(value)})
+            try:
+                return rollout.loss(weights=w, **inputs, **params)
+            finally:
+                rollout.set_figures(**{name: float(point[name])})
+        return rollout.loss(weights=w, **inputs, **params)
+
+    inputs = dict(base_inputs, tau_policy=point["tau_policy"], joint_qd=point["joint_qd"])
+    loss, grads = rollout.loss_and_grad(weights=weight, wrt=tuple(wrt), **inputs, **prior)
+    rng = np.random.default_rng(seed)
+    report: dict = {"loss": loss, "params": {}}
+    for name in wrt:
+        value = np.asarray(point[name], dtype=np.float64)
+        direction = rng.standard_normal(value.shape)
+        if name == "joint_q":
+            direction[:, :FREE_COORDS] = 0.0
+        direction /= np.linalg.norm(direction)
+        if name == "joint_q":
+            eps = rel_eps * 0.1
+        elif name in CONTACT_PARAMETERS:
+            eps = rel_eps * float(value)
+        else:
+            eps = rel_eps * max(float(np.abs(value).max()), 1.0)
+        along = float(np.sum(np.asarray(grads[name]) * direction))
+        fd = (loss_at(name, value + eps * direction) - loss_at(name, value - eps * direction)) / (2.0 * eps)
+        report["params"][name] = {"tape_along": along, "fd_along": fd, "eps": eps,
+                                  "rel_error": _relative_error(np.array([along]), np.array([fd]))}
+    report["max_rel_error"] = max(entry["rel_error"] for entry in report["params"].values())
+    return report
 
 
 def _relative_error(tape: np.ndarray, fd: np.ndarray) -> float:
@@ -956,10 +1133,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threshold", type=float, default=0.05, help="largest acceptable relative error")
     parser.add_argument("--json", default="", help="also write the report to this file")
+    parser.add_argument("--random-directions", action="store_true",
+                        help="check every parameter, input and contact figure along a seeded random direction, per "
+                        "scenario and horizon (--scenarios, --horizons), instead of the prior's along its gradient")
+    parser.add_argument("--scenarios", default="stand,drop", help=f"with --random-directions: from {list(SCENARIOS)}")
+    parser.add_argument("--horizons", default="0.05,0.1,0.2", help="with --random-directions: horizons [s]")
     args = parser.parse_args(argv)
     if not args.check:
         parser.error("nothing to do: pass --check")
     wp.config.log_level = wp.LOG_WARNING  # Warp reports module loads on stdout, which carries the JSON
+    if args.random_directions:
+        return _random_direction_main(args)
 
     spec = get_spec(args.robot)
     cfg = DiffCfg(device=args.device, world_count=args.worlds, steps=args.steps, dt=args.dt, solver=args.solver,
@@ -989,6 +1173,39 @@ def main(argv: list[str] | None = None) -> int:
         "start_base_height_m": scenario["joint_q"][:, 2].tolist(),
         "config": asdict(cfg),
     }
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.json:
+        with open(args.json, "w") as f:
+            f.write(text + "\n")
+    return 0 if report["passed"] else 1
+
+
+def _random_direction_main(args) -> int:
+    """``--check --random-directions``: every parameter along a random direction, per scenario and horizon."""
+    from decap_diff.robots import get_spec
+
+    spec = get_spec(args.robot)
+    unknown = [name for name in args.scenarios.split(",") if name not in SCENARIOS]
+    if unknown:
+        raise SystemExit(f"unknown scenarios {unknown}; valid: {', '.join(SCENARIOS)}")
+    wrt = PARAMETERS + INPUTS + CONTACT_PARAMETERS
+    runs = []
+    for horizon in (float(h) for h in args.horizons.split(",")):
+        cfg = DiffCfg(device=args.device, world_count=args.worlds, steps=int(round(horizon / args.dt)), dt=args.dt,
+                      solver=args.solver, collide_every=args.collide_every)
+        rollout = DiffRollout(spec, cfg)
+        for name in args.scenarios.split(","):
+            scenario = SCENARIOS[name](rollout, seed=args.seed, settle_seconds=args.settle)
+            start = time.perf_counter()
+            check = random_direction_check(rollout, scenario, weights=args.weight, wrt=wrt, rel_eps=args.rel_eps,
+                                           seed=args.seed)
+            runs.append({"scenario": name, "horizon_s": horizon, "wall_s": time.perf_counter() - start, **check})
+            log.info("%s %.2f s: %s", name, horizon,
+                     {k: round(v["rel_error"], 4) for k, v in check["params"].items()})
+    report = {"robot": spec.name, "worlds": args.worlds, "dt": args.dt, "weight": args.weight,
+              "rel_eps": args.rel_eps, "threshold": args.threshold,
+              "passed": all(run["max_rel_error"] <= args.threshold for run in runs), "runs": runs}
     text = json.dumps(report, indent=2)
     print(text)
     if args.json:
