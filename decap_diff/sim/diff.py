@@ -39,9 +39,18 @@ differences over 0.1 s of standing under the prior (2 worlds, 3 start states eac
   kf 1000 made the explicit friction unstable at this dt (tape gradients 2-100x off).
 - ``mu``: the spec's friction (Go1: 1.0).
 
+The calibrated twin (``decap_diff.sim.sysid``): against MuJoCo-Warp, the training simulator, the defaults above
+differ most in contact (MuJoCo's soft constraints are softer and damped) and in three things a fit does not need to
+find: MuJoCo evaluates the torque law once per 5 ms step (``torque_hold``), its semi-implicit Euler lets the joint
+angles lead the continuous motion by half a step (``position_lead``), and it has joint friction (0.2 N·m on Go1;
+``joint_friction``, smoothed) and the training config's armature floor (``min_armature``). In the air, with those
+three, the twin follows MuJoCo to 2-4 mrad over 0.1 s (6-20 mrad without); the fitted contact figures live in the
+robot's config (``train.learnable.twin``), which :class:`decap_diff.learnable.ScheduleUpdater` reads.
+
 Entry point: ``python -m decap_diff.sim.diff --check [--robot go1] [--worlds 2] [--steps 200] [--dt 0.0005]
 [--device cpu] [--json FILE]`` compares tape gradients with central finite differences of the same forward and
-exits non-zero when their relative error exceeds the threshold (5 %).
+exits non-zero when their relative error exceeds the threshold (5 %); ``--random-directions [--scenarios stand,drop]
+[--horizons 0.05,0.1,0.2]`` checks every parameter, input and contact figure along a random direction instead.
 """
 
 from __future__ import annotations
@@ -474,8 +483,9 @@ class DiffRollout:
         if unknown:
             raise ValueError(f"cannot set {unknown}; figures: {', '.join(self.FIGURES)}")
         self.cfg = dataclasses.replace(self.cfg, **figures).validate()
-        self._apply_figures()
-        self.solver._update_kinematic_state()  # Featherstone caches the effective armature
+        if getattr(self.solver, "joint_armature_effective", self.model.joint_armature) is not self.model.joint_armature:
+            raise RuntimeError("SolverFeatherstone keeps its own armature copy (kinematic joints); rebuild instead")
+        self._apply_figures()  # in place: the solver reads the model's arrays
 
 
     def loss_and_grad(

@@ -398,6 +398,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fit-weights", default="1,0.1", help="prior weights whose RMSE the fit minimises")
     parser.add_argument("--evaluations", type=int, default=40, help="objective evaluations of the fit")
     parser.add_argument("--seed", type=int, default=0, help="fit states; held-out states use seed + 1")
+    parser.add_argument("--start", default="", help="start the fit from the fitted figures of an earlier report "
+                        "(its JSON); default: DiffCfg's defaults with the spec's joint damping and friction")
+    parser.add_argument("--step", type=float, default=0.125, help="first search step, in units of each range")
     parser.add_argument("--json", default="", help="also write the report to this file")
     parser.add_argument("--write-config", action="store_true",
                         help="write the fitted figures into conf/robot/<robot>.yaml (train.learnable.twin)")
@@ -431,13 +434,15 @@ def main(argv: list[str] | None = None) -> int:
                  joint_damping=float(np.mean([j.damping for j in spec.actuated_joints])),
                  joint_friction=float(np.mean([j.friction for j in spec.actuated_joints])),
                  friction_velocity=0.05)
+    if args.start:
+        start = json.loads(Path(args.start).read_text())["after"]["figures"]
 
     def objective(figures: dict[str, float]) -> float:
         twin.set_figures(**figures)
         return float(np.mean([fit_set.joint_rmse(w) for w in fit_weights]))
 
     fit_start = time.perf_counter()
-    fitted, history = fit(objective, start, max_evaluations=args.evaluations)
+    fitted, history = fit(objective, start, step=args.step, max_evaluations=args.evaluations)
     fit_s = time.perf_counter() - fit_start
     twin.set_figures(**fitted)
     log.info("after (fitted)")
@@ -457,7 +462,8 @@ def main(argv: list[str] | None = None) -> int:
                    "floor, no joint friction", **before},
         "matched_step": {"figures": start, **matched},
         "after": {"figures": fitted, **after},
-        "fit": {"weights": fit_weights, "evaluations": len(history), "objective_start": history[0][1],
+        "fit": {"weights": fit_weights, "evaluations": len(history), "start": args.start or "defaults",
+                "step": args.step, "objective_start": history[0][1],
                 "objective_best": min(v for _, v in history), "wall_s": fit_s},
         "wall_s": time.perf_counter() - start_time,
     }
