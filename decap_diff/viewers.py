@@ -107,7 +107,7 @@ class VideoRecorder(_NewtonRecorder):
         super().__init__(viewer, every)
         self.path = Path(path)
         self.fps = 1.0 / (every * control_dt)
-        self.writer = imageio.get_writer(str(self.path), fps=self.fps, macro_block_size=1)
+        self.writer = imageio.get_writer(str(self.path), format="FFMPEG", fps=self.fps, macro_block_size=1)
         self.frames = 0
 
     def _frame(self, sim, t: float, base: np.ndarray) -> None:

@@ -18,11 +18,11 @@ ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "experiments" / "results" / "go1_h100_switch" / "robust" / "policy.pt"
 
 
-def _egl_or_skip():
+def _egl_or_skip(folder: Path):
     from decap_diff.viewers import VideoRecorder, ViewerUnavailable
 
     try:
-        VideoRecorder(os.devnull, control_dt=0.02).viewer.close()
+        VideoRecorder(folder / "probe.mp4", control_dt=0.02).finish()
     except ViewerUnavailable as error:
         if "no headless OpenGL renderer" in str(error):
             pytest.skip(str(error))  # a machine without EGL: the error says so, which is the behaviour
@@ -32,7 +32,7 @@ def _egl_or_skip():
 def test_play_writes_a_video_of_a_walking_policy_that_follows_the_robot(tmp_path):
     pytest.importorskip("pyglet")
     imageio = pytest.importorskip("imageio.v2")
-    _egl_or_skip()
+    _egl_or_skip(tmp_path)
     video, report = tmp_path / "go1.mp4", tmp_path / "play.json"
     result = subprocess.run([sys.executable, "-m", "decap_diff.play", str(POLICY), "--controllers", "torque",
                              "--duration", "2", "--commands", "constant:0.4,0,0", "--device", "cpu",
