@@ -108,3 +108,18 @@ def test_set_figures_refuses_unknown_names_and_bad_values(twin):
         twin.set_figures(contact_stiffness=1.0)
     with pytest.raises(ValueError, match="joint_friction"):
         twin.set_figures(joint_friction=-1.0)
+
+
+@pytest.mark.parametrize("robot", ["go1", "go1_decap"])
+def test_robot_configs_carry_the_fitted_twin(robot):
+    # The figures the committed fit found (experiments/sysid/results/<robot>_cpu.json) reach train.learnable.twin.
+    import json
+
+    from decap_diff.paths import PACKAGE_ROOT
+    from decap_diff.sim.sysid import FITTED, _compose
+
+    report = json.loads((PACKAGE_ROOT.parent / "experiments" / "sysid" / "results" / f"{robot}_cpu.json").read_text())
+    twin = _compose([f"robot={robot}"]).train.learnable.twin
+    for name in FITTED:
+        assert getattr(twin, name) == pytest.approx(report["after"]["figures"][name], rel=1e-5), name
+    assert twin.match_training_step

@@ -376,9 +376,21 @@ def write_config(path: Path, figures: dict[str, float], note: str) -> None:
         text = head.rstrip("\n") + "\n" + rest.split(CONFIG_END, 1)[1].lstrip("\n")
     if any(line.startswith("train:") for line in text.splitlines()):
         raise ValueError(f"{path} sets train: itself; add the twin figures under its train.learnable.twin by hand")
-    lines = [CONFIG_BEGIN, f"# {note}", "train:", "  learnable:", "    twin:"]
+    import textwrap
+
+    lines = [CONFIG_BEGIN, *(f"# {line}" for line in textwrap.wrap(note, 116)), "train:", "  learnable:", "    twin:"]
     lines += [f"      {name}: {value:.6g}" for name, value in figures.items()]
     path.write_text(text.rstrip("\n") + "\n" + "\n".join(lines + [CONFIG_END]) + "\n")
+
+
+def config_note(report: dict, path: str) -> str:
+    """The comment above a written twin block: where the figures come from and what they gave on held-out states."""
+    rows = report["after"]["rows"]
+    weights = ", ".join(f"{row['weight']:g}" for row in rows)
+    ratios = ", ".join(f"{row['ratio']:.2f}" for row in rows)
+    rmse = ", ".join(f"{row['joint_rmse_rad']:.4f}" for row in rows)
+    return (f"fitted to MuJoCo-Warp ({report['states']['worlds']} states, {report['twin']['horizon_s']} s; {path}); "
+            f"held-out, w = {weights}: dL/dw twin/MuJoCo {ratios}, joint RMSE {rmse} rad")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -476,8 +488,7 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.json).write_text(text + "\n")
     if args.write_config:
         path = PACKAGE_ROOT / "conf" / "robot" / f"{spec.name}.yaml"
-        write_config(path, fitted, f"fitted to MuJoCo-Warp on {args.worlds} states, {args.horizon} s; "
-                     f"held-out joint RMSE {after['max_joint_rmse_rad']:.4f} rad")
+        write_config(path, fitted, config_note(report, args.json or "report not saved"))
         log.info("wrote %s", path)
     return 0
 

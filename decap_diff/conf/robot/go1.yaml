@@ -18,3 +18,18 @@ env:
     swing_height: 0.08  # foot-centre height of a swing [m] (unitree_rl_gym Go2); base height: the spec's 0.28 m
   randomization:
     stages: [torque]    # the position stage (the teacher) trains on the nominal robot
+# --- calibrated twin: written by python -m decap_diff.sim.sysid, do not edit by hand ---
+# fitted to MuJoCo-Warp (16 states, 0.1 s; experiments/sysid/results/go1_cpu.json); held-out, w = 1, 0.5, 0.1, 0.02:
+# dL/dw twin/MuJoCo 0.99, 1.01, 0.92, 0.84, joint RMSE 0.0054, 0.0061, 0.0140, 0.0169 rad
+train:
+  learnable:
+    twin:
+      contact_ke: 6324.56
+      contact_kd: 200
+      contact_kf: 198.818
+      contact_mu: 0.788881
+      armature_scale: 1.41421
+      joint_damping: 0
+      joint_friction: 0.16875
+      friction_velocity: 0.05
+# --- end of calibrated twin ---

@@ -15,3 +15,18 @@ sim:
   # Numerical floor, not a robot figure: with the description's zero armature MuJoCo (dt 0.005) blew up 165 times in
   # 32 worlds x 300 steps of random torque actions (std 1); 0.005 kg·m² gave none, even at std 3 (CPU, Dec 2026).
   min_armature: 0.005
+# --- calibrated twin: written by python -m decap_diff.sim.sysid, do not edit by hand ---
+# fitted to MuJoCo-Warp (16 states, 0.1 s; experiments/sysid/results/go1_decap_cpu.json); held-out, w = 1, 0.5, 0.1,
+# 0.02: dL/dw twin/MuJoCo 0.96, 1.04, 0.94, 0.91, joint RMSE 0.0070, 0.0075, 0.0122, 0.0165 rad
+train:
+  learnable:
+    twin:
+      contact_ke: 4742.75
+      contact_kd: 225
+      contact_kf: 198.818
+      contact_mu: 0.788881
+      armature_scale: 1.18921
+      joint_damping: 0
+      joint_friction: 0
+      friction_velocity: 0.05
+# --- end of calibrated twin ---
