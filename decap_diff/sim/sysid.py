@@ -413,6 +413,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--start", default="", help="start the fit from the fitted figures of an earlier report "
                         "(its JSON); default: DiffCfg's defaults with the spec's joint damping and friction")
     parser.add_argument("--step", type=float, default=0.125, help="first search step, in units of each range")
+    parser.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
+                        help=f"hold a figure at a value instead of fitting it (from {', '.join(FITTED)}); repeatable")
     parser.add_argument("--json", default="", help="also write the report to this file")
     parser.add_argument("--write-config", action="store_true",
                         help="write the fitted figures into conf/robot/<robot>.yaml (train.learnable.twin)")
@@ -454,7 +456,17 @@ def main(argv: list[str] | None = None) -> int:
         return float(np.mean([fit_set.joint_rmse(w) for w in fit_weights]))
 
     fit_start = time.perf_counter()
-    fitted, history = fit(objective, start, step=args.step, max_evaluations=args.evaluations)
+    fixed = {}
+    for item in args.fix:
+        name, _, value = item.partition("=")
+        if name not in FITTED:
+            parser.error(f"--fix {item}: {name!r} is not a fitted figure ({', '.join(FITTED)})")
+        fixed[name] = float(value)
+    start.update(fixed)
+    names = tuple(name for name in FITTED if name not in fixed)
+    fitted, history = fit(lambda figures: objective(dict(figures, **fixed)), start, names=names, step=args.step,
+                          max_evaluations=args.evaluations)
+    fitted = {name: dict(fitted, **fixed)[name] for name in FITTED}
     fit_s = time.perf_counter() - fit_start
     twin.set_figures(**fitted)
     log.info("after (fitted)")
@@ -475,7 +487,7 @@ def main(argv: list[str] | None = None) -> int:
         "matched_step": {"figures": start, **matched},
         "after": {"figures": fitted, **after},
         "fit": {"weights": fit_weights, "evaluations": len(history), "start": args.start or "defaults",
-                "step": args.step, "objective_start": history[0][1],
+                "step": args.step, "fixed": fixed, "objective_start": history[0][1],
                 "objective_best": min(v for _, v in history), "wall_s": fit_s},
         "wall_s": time.perf_counter() - start_time,
     }

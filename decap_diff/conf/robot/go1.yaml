@@ -20,16 +20,18 @@ env:
     stages: [torque]    # the position stage (the teacher) trains on the nominal robot
 # --- calibrated twin: written by python -m decap_diff.sim.sysid, do not edit by hand ---
 # fitted to MuJoCo-Warp (16 states, 0.1 s; experiments/sysid/results/go1_cpu.json); held-out, w = 1, 0.5, 0.1, 0.02:
-# dL/dw twin/MuJoCo 0.99, 1.01, 0.92, 0.84, joint RMSE 0.0054, 0.0061, 0.0140, 0.0169 rad
+# dL/dw twin/MuJoCo 1.01, 1.01, 0.95, 0.86, joint RMSE 0.0095, 0.0103, 0.0165, 0.0187 rad; contact_kd held at 0: at
+# the fitted kd 200-225 the tape was up to 54 % off the twin's own finite differences (experiments/sysid/README.md),
+# at kd 0 within 1.5 %
 train:
   learnable:
     twin:
-      contact_ke: 6324.56
-      contact_kd: 200
-      contact_kf: 198.818
+      contact_ke: 8433.93
+      contact_kd: 0
+      contact_kf: 157.88
       contact_mu: 0.788881
       armature_scale: 1.41421
       joint_damping: 0
       joint_friction: 0.16875
-      friction_velocity: 0.05
+      friction_velocity: 0.0359051
 # --- end of calibrated twin ---

@@ -17,13 +17,15 @@ sim:
   min_armature: 0.005
 # --- calibrated twin: written by python -m decap_diff.sim.sysid, do not edit by hand ---
 # fitted to MuJoCo-Warp (16 states, 0.1 s; experiments/sysid/results/go1_decap_cpu.json); held-out, w = 1, 0.5, 0.1,
-# 0.02: dL/dw twin/MuJoCo 0.96, 1.04, 0.94, 0.91, joint RMSE 0.0070, 0.0075, 0.0122, 0.0165 rad
+# 0.02: dL/dw twin/MuJoCo 0.96, 1.02, 0.97, 0.92, joint RMSE 0.0110, 0.0126, 0.0179, 0.0209 rad; contact_kd held at 0:
+# at the fitted kd 200-225 the tape was up to 54 % off the twin's own finite differences
+# (experiments/sysid/README.md), at kd 0 within 1.5 %
 train:
   learnable:
     twin:
-      contact_ke: 4742.75
-      contact_kd: 225
-      contact_kf: 198.818
+      contact_ke: 8433.93
+      contact_kd: 0
+      contact_kf: 157.88
       contact_mu: 0.788881
       armature_scale: 1.18921
       joint_damping: 0
