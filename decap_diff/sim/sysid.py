@@ -56,6 +56,10 @@ BOUNDS: dict[str, tuple[float, float]] = {
 }
 """Search range per fitted figure."""
 
+DEFAULT_FIXED: dict[str, float] = {"contact_kd": 0.0}
+"""Figures held unless ``--fix`` names them: with contact damping (compression only, a kink standing feet cross many
+times) the fitted kd 200-225 N·s/m left the tape up to 54 % off the twin's own finite differences; at 0 within 1.5 %."""
+
 WEIGHTS: tuple[float, ...] = (1.0, 0.5, 0.1, 0.02)
 """Prior weights at which the twin is compared (the acceptance's)."""
 
@@ -414,7 +418,8 @@ def main(argv: list[str] | None = None) -> int:
                         "(its JSON); default: DiffCfg's defaults with the spec's joint damping and friction")
     parser.add_argument("--step", type=float, default=0.125, help="first search step, in units of each range")
     parser.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
-                        help=f"hold a figure at a value instead of fitting it (from {', '.join(FITTED)}); repeatable")
+                        help=f"hold a figure at a value instead of fitting it (from {', '.join(FITTED)}); repeatable; "
+                        f"default {DEFAULT_FIXED} (--fix contact_kd=nan fits it)")
     parser.add_argument("--json", default="", help="also write the report to this file")
     parser.add_argument("--write-config", action="store_true",
                         help="write the fitted figures into conf/robot/<robot>.yaml (train.learnable.twin)")
@@ -456,12 +461,13 @@ def main(argv: list[str] | None = None) -> int:
         return float(np.mean([fit_set.joint_rmse(w) for w in fit_weights]))
 
     fit_start = time.perf_counter()
-    fixed = {}
+    fixed = dict(DEFAULT_FIXED)
     for item in args.fix:
         name, _, value = item.partition("=")
         if name not in FITTED:
             parser.error(f"--fix {item}: {name!r} is not a fitted figure ({', '.join(FITTED)})")
         fixed[name] = float(value)
+    fixed = {name: value for name, value in fixed.items() if not math.isnan(value)}
     start.update(fixed)
     names = tuple(name for name in FITTED if name not in fixed)
     fitted, history = fit(lambda figures: objective(dict(figures, **fixed)), start, names=names, step=args.step,
