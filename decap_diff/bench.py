@@ -213,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from decap_diff.priors import ExponentialSchedule
     from decap_diff.sim.env import EnvCfg, LeggedEnv
-    from decap_diff.sim.model import SimCfg, resolve_device
+    from decap_diff.sim.model import SimCfg, device_name, resolve_device
 
     device = resolve_device(args.device)
     if device == "cpu":
@@ -236,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
         "mode": args.mode,
         "robot": args.robot,
         "action_mode": args.action_mode,
-        "device": _device_name(device),
+        "device": device_name(device),
         "worlds": args.worlds,
         "decimation": sim.decimation,
         "dt": sim.dt,
@@ -277,22 +277,14 @@ def main(argv: list[str] | None = None) -> int:
 def _packed(args, overrides: list[str]) -> int:
     from pathlib import Path
 
+    from decap_diff.sim.model import device_name, resolve_device
     from decap_diff.sweep import packed_benchmark
     from decap_diff.train import git_commit
 
-    result = {"mode": "packed", "device": _device_name(), "commit": git_commit(),
+    result = {"mode": "packed", "device": device_name(resolve_device("")), "commit": git_commit(),
               **packed_benchmark(Path(args.root), args.runs, overrides)}
     _emit(result, args.json)
     return 0
-
-
-def _device_name(device: str = "") -> str:
-    import torch
-
-    from decap_diff.sim.model import resolve_device
-
-    device = device or resolve_device("")
-    return torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else "cpu"
 
 
 def _emit(result: dict, path: str) -> None:

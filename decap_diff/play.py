@@ -507,6 +507,7 @@ def play(policy: DeployPolicy | PolicyBundle, controllers: Sequence[str], cfg: P
                                       f"DecAP prior at export: {prior}")
     from decap_diff import viewers
     from decap_diff.deploy.recording import Recorders
+    from decap_diff.sim.model import device_name
 
     recorders = Recorders([r for r in (recorder,) if r is not None])
     if video_path is not None:
@@ -525,7 +526,7 @@ def play(policy: DeployPolicy | PolicyBundle, controllers: Sequence[str], cfg: P
         "format": FORMAT,
         "version": VERSION,
         "simulator": "newton",
-        "device": _device_name(runs[0].device if runs else None),
+        "device": device_name(runs[0].device) if runs else None,
         "policy": {"source": source, "origin": policy.origin, "robot": policy.robot,
                    "networks": sorted(policy.networks), "control_dt": policy.control_dt, "sim_dt": _sim_dt(policy),
                    "git_commit": summary.get("git_commit"), "prior": summary.get("prior")},
@@ -544,11 +545,6 @@ def play(policy: DeployPolicy | PolicyBundle, controllers: Sequence[str], cfg: P
         "performance": {run.controller: run.timing for run in runs},
     }
 
-
-def _device_name(device: str | None) -> str | None:
-    if device is None or not device.startswith("cuda"):
-        return device
-    return torch.cuda.get_device_name(torch.device(device))
 
 
 def summary_table(report: Mapping[str, Any]) -> str:

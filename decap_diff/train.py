@@ -60,13 +60,15 @@ class Scale:
 
 def resolve_scale(cfg: Config, dist: DistInfo = SINGLE) -> Scale:
     """Fill machine defaults: the paper's scale with CUDA, a small one on a CPU."""
+    from decap_diff.sim.model import device_name
+
     device = dist.device(cfg.sim.device)
     cuda = device.startswith("cuda")
     worlds = cfg.sim.world_count if cfg.sim.world_count > 0 else (GPU_WORLDS if cuda else CPU_WORLDS)
     iterations = cfg.train.iterations if cfg.train.iterations >= 0 else (GPU_ITERATIONS if cuda else CPU_ITERATIONS)
     episode_steps = int(round(cfg.env.episode_length_s / cfg.sim.control_dt))
     steps = cfg.train.collect.steps if cfg.train.collect.steps > 0 else (episode_steps if cuda else CPU_COLLECT_STEPS)
-    name = torch.cuda.get_device_name(torch.device(device)) if cuda else "cpu"
+    name = device_name(device)
     save = cfg.train.save_interval if cfg.train.save_interval > 0 else GPU_SAVE_INTERVAL if cuda else CPU_SAVE_INTERVAL
     return Scale(device, name, worlds, iterations, min(steps, episode_steps), not cuda, save, dist)
 

@@ -98,15 +98,14 @@ def paper_row(summary: dict, run_dir: Path) -> dict:
     import yaml
 
     config = yaml.safe_load((run_dir / "config.yaml").read_text())
+    row = torque_row(summary)
     torque = summary["stages"]["torque"]
     return {"prior": config["prior"]["name"], "seed": config["train"]["seed"],
             "imitation_scale": config["env"]["imitation_scale"], "world_count": summary.get("world_count"),
-            "iterations": torque.get("iterations"),
-            "imitation_joint_reward_final": torque.get("final_stats", {}).get("Episode_Reward/imitation_joint_pos_exp"),
-            "joint_rmse_final": torque.get("imitation_joint_rmse"),
-            "prior_free_falls_per_world": torque.get("eval_without_prior", {}).get("falls_per_world"),
+            "iterations": torque.get("iterations"), "imitation_joint_reward_final": row["imitation_joint_reward"],
+            "joint_rmse_final": row["joint_rmse"], "prior_free_falls_per_world": row["eval_falls_per_world"],
             "prior_free_at": torque.get("eval_without_prior_at", {}),  # train.eval_at's evaluations
-            "wall_s": torque.get("wall_s"), "run": str(run_dir)}
+            "wall_s": row["torque_wall_s"], "run": str(run_dir)}
 
 
 def write_results(out: Path, runs: list[tuple[dict, Path]]) -> Path:

@@ -69,6 +69,16 @@ def resolve_device(device: str) -> str:
     return "cuda:0" if wp.is_cuda_available() else "cpu"
 
 
+def device_name(device: str) -> str:
+    """What results record as the device: the card's name for a CUDA device (``NVIDIA H100 80GB HBM3``), else
+    ``device`` itself (``cpu``)."""
+    if not device.startswith("cuda"):
+        return device
+    import torch
+
+    return torch.cuda.get_device_name(torch.device(device))
+
+
 @dataclass
 class RobotLayout:
     """Where the spec's links and joints live in a Newton model of ``world_count`` identical worlds.
