@@ -20,15 +20,18 @@ TINY = ["sim.world_count=2", "train.iterations=2", "train.collect.steps=10", "tr
         "train.ppo.num_steps_per_env=4", "train.learnable.worlds=2", "train.learnable.interval=1"]
 
 
-def parser(description: str) -> argparse.ArgumentParser:
+def parser(description: str, several: bool = True) -> argparse.ArgumentParser:
+    """The runners' shared options; ``several=False`` for a runner that trains one run (no seeds, sharing, packing)."""
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--out", default="", help="experiment directory (default: next to run.py)")
     p.add_argument("--robot", default="go1")
-    p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--tiny", action="store_true", help="CPU smoke test: 2 worlds, 2 iterations per stage")
-    p.add_argument("--shared", default="", help="start every torque stage from this finished run's position stage "
-                   "and imitation data (default: train one under runs/)")
-    p.add_argument("--pack", type=int, default=1, help="training runs at once on the one machine (decap_diff.sweep)")
+    if several:
+        p.add_argument("--seeds", type=int, default=3)
+        p.add_argument("--shared", default="", help="start every torque stage from this finished run's position "
+                       "stage and imitation data (default: train one under runs/)")
+        p.add_argument("--pack", type=int, default=1, help="training runs at once on the one machine "
+                       "(decap_diff.sweep)")
     p.add_argument("extra", nargs="*", help="extra Hydra overrides for every run")
     return p
 

@@ -86,7 +86,7 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
 
 
 def main() -> int:
-    p = parser(__doc__.split("\n")[0])
+    p = parser(__doc__.split("\n")[0], several=False)
     p.add_argument("--summary", help="tabulate this finished run's summary.json instead of training")
     p.add_argument("--bench", help="with --summary: the env benchmark JSON measured on the same card")
     p.add_argument("--tag", help="result file prefix (default: the robot)")
