@@ -9,6 +9,10 @@ The substeps (torque kernel, solver, contact kernel) are captured once in a grap
 the GPU; Warp's CPU graphs replay bit-identically and run about 20x faster than the eager loop here), or run as
 a plain loop with ``sim.graph=false``. Torch and Warp share one stream, and every torch tensor below is a
 zero-copy view built once.
+
+The step is split into host phases (the prior weight, the counters) and device phases that neither read the device
+from the host nor change host state (:meth:`LeggedEnv.step`), so that a trainer can replay the device phases as CUDA
+graphs around the physics graph (``decap_diff.policies.rollout``).
 """
 
 from __future__ import annotations
@@ -419,6 +423,37 @@ class LeggedEnv:
             (observations, rewards (W,), dones (W,), extras) as rsl-rl-lib expects; ``extras["time_outs"]`` marks
             episodes cut by the time limit.
         """
+        self.begin_step()
+        self.apply_actions(actions)
+        self.simulate()
+        self.count_step()
+        return self.finish_step()
+
+    # --- the step's phases: host work, device work, physics ---------------------------------------------------------
+    #
+    # `step` is `begin_step` (host) -> `apply_actions` (device) -> `simulate` (the substeps' graph) -> `count_step`
+    # (host) -> `finish_step` (device). The two device phases touch no host state and read no device value on the
+    # host, so they can be captured as CUDA graphs and replayed (`decap_diff.policies.rollout`): every buffer they
+    # carry from one step to the next is written in place, and what they rebind (STEP_REBOUND) is the step's own
+    # derived output. The host phases keep the counters and decide what depends on the global step.
+
+    STEP_REBOUND = ("frame", "blown_up", "time_out_buf", "reset_buf", "obs_policy", "obs_critic")
+    """Attributes that :meth:`finish_step` rebinds to new tensors at every step (the frame, the terminations, the
+    observations); every other tensor attribute keeps its storage across steps. A replayed capture of the step writes
+    the tensors made during its capture, so whoever replays it puts them back with :meth:`restore_step_outputs`."""
+
+    def begin_step(self) -> None:
+        """Host work before a step: this step's prior weight onto the device (a copy, no read of the device)."""
+        if self.mode is ActionMode.DECAP_TORQUE:
+            self._write_prior_weight()
+
+    def apply_actions(self, actions: torch.Tensor) -> None:
+        """Device work before the physics: the clean, clipped action into :attr:`actions`, and the torques, PD targets
+        and PD weights the substeps read.
+
+        Args:
+            actions: Raw policy outputs, shape (world_count, joint_count).
+        """
         # A non-finite action would reach the torque clamp as NaN (which Warp's clamp turns into a limit): the world's
         # action is rejected (zeroed) and counted instead (Sim/nonfinite_actions).
         bad = ~torch.isfinite(actions).all(dim=1, keepdim=True)
@@ -426,8 +461,22 @@ class LeggedEnv:
         clean = torch.where(bad, torch.zeros_like(actions), actions)
         self.actions.copy_(torch.clamp(clean, -self.cfg.action_clip, self.cfg.action_clip))
         self._apply_action()
+
+    def simulate(self) -> None:
+        """The physics of one policy step: ``sim.decimation`` substeps (one graph replay when ``sim.graph``)."""
         self._simulate()
+
+    def count_step(self) -> None:
+        """Host counters of a step, after its physics: the global step (which the prior schedule and the pushes read)
+        and the steps the logged diagnostics average over."""
         self.global_step += 1
+        self._metric_steps += 1
+        if self.reference is not None:
+            self._tracking_steps += 1
+
+    def finish_step(self):
+        """Device work after the physics: frame, terminations, rewards, diagnostics, resets, pushes, commands and
+        observations; returns what :meth:`step` returns."""
         self.episode_length_buf += 1
         self._update_frame()
         self._check_terminations()
@@ -446,6 +495,20 @@ class LeggedEnv:
         extras = {"time_outs": self.time_out_buf.clone(), "log": {}}
         return self.get_observations(), self.rew_buf.clone(), self.reset_buf.clone(), extras
 
+    def regular_step(self) -> bool:
+        """Whether the next step's host decisions are those of most steps: worlds reset automatically and no push is
+        due. A captured step records one set of such decisions; the other steps run eagerly."""
+        return self.auto_reset and not self._push_due(self.global_step + 1)
+
+    def step_outputs(self) -> dict:
+        """The tensors of :attr:`STEP_REBOUND` as they are bound now."""
+        return {name: getattr(self, name) for name in self.STEP_REBOUND}
+
+    def restore_step_outputs(self, outputs: dict) -> None:
+        """Bind :attr:`STEP_REBOUND` to ``outputs`` (from :meth:`step_outputs`), e.g. after a graph replay."""
+        for name, value in outputs.items():
+            setattr(self, name, value)
+
     # --- the step, in order -------------------------------------------------------------------------------------
 
     def _apply_action(self) -> None:
@@ -458,26 +521,28 @@ class LeggedEnv:
             return
         torch.mul(a, self.cfg.torque_action_scale, out=self.tau_ff)
         if self.mode is ActionMode.DECAP_TORQUE:
-            self.q_target.copy_(self.reference_at(self.ref_q))
-            self._write_prior_weight()
+            self.q_target.copy_(self.reference_at(self.ref_q))  # the weight came in `begin_step`
         else:
             self.pd_weight.zero_()
 
     def _write_prior_weight(self) -> None:
-        """w(t) of the schedule at the global step into the per-joint weight the substeps read.
+        """w(t) of the schedule at the global step into the per-joint weight the substeps read (a host phase).
 
-        Only fills with host scalars (no host-to-device copy, which would wait for the queued GPU work).
+        One host-to-device copy of (joint_count,) floats, from pinned memory on CUDA: it does not wait for the queued
+        work, and since it is no kernel argument, a captured step does not freeze it either. Its float32 values
+        are those a fill with the schedule's host float gives.
         """
         w = self.schedule.weight(self.global_step)
         if isinstance(w, torch.Tensor) and w.numel() > 1:
-            if getattr(self, "_group_index", None) is None or len(self._group_index) != w.numel():
-                groups = self.joint_groups(w.numel())
-                self._group_index = [torch.as_tensor(np.flatnonzero(groups == g), device=self.torch_device)
-                                     for g in range(w.numel())]
-            for index, value in zip(self._group_index, w.tolist(), strict=True):
-                self.pd_weight.index_fill_(0, index, float(value))
+            values = w.tolist()
+            row = [values[g] for g in self.joint_groups(len(values))]
         else:
-            self.pd_weight.fill_(float(w))
+            row = [float(w)] * self.num_actions
+        host = torch.tensor(row, dtype=torch.float32)
+        if self.torch_device.type == "cuda":
+            self.pd_weight.copy_(host.pin_memory(), non_blocking=True)
+        else:
+            self.pd_weight.copy_(host)
 
     def joint_groups(self, group_count: int) -> np.ndarray:
         """Joint -> schedule group: joints grouped by their position within each leg (e.g. hip/thigh/calf)."""
@@ -669,10 +734,8 @@ class LeggedEnv:
         self._velocity_error += torch.stack([
             torch.linalg.vector_norm(f.commands[:, :2] - f.base_lin_vel_b[:, :2], dim=1).mean(),
             (f.commands[:, 2] - f.base_ang_vel_b[:, 2]).abs().mean()])
-        self._metric_steps += 1
-        if self.reference is not None:
+        if self.reference is not None:  # the steps these sums cover are counted on the host (count_step)
             self._tracking_sq += torch.mean((self.frame.joint_pos - self.frame.ref_joint_pos) ** 2)
-            self._tracking_steps += 1
 
     def _reset_worlds(self, mask: torch.Tensor) -> None:
         """Reset the worlds where ``mask`` is set, on the device; other worlds are left bit-identical."""
@@ -778,17 +841,21 @@ class LeggedEnv:
             torch.mul(self._base_kp, self._kp_factor, out=self.kp)
             torch.mul(self._base_kd, self._kd_factor, out=self.kd)
 
+    def _push_due(self, step: int) -> bool:
+        """Whether a push happens at the end of the step that brings the global step to ``step``."""
+        r = self.cfg.randomization
+        if not pushes(r):
+            return False
+        interval = max(1, int(round(r.push_interval_s / self.sim_cfg.control_dt)))
+        return step % interval == 0
+
     def _push(self) -> None:
         """Every ``push_interval_s``: set every world's base velocity in x and y to U(-v, v) (legged_gym)."""
         import newton
 
-        r = self.cfg.randomization
-        if not pushes(r):
+        if not self._push_due(self.global_step):
             return
-        interval = max(1, int(round(r.push_interval_s / self.sim_cfg.control_dt)))
-        if self.global_step % interval:
-            return
-        v = r.push_max_vel
+        v = self.cfg.randomization.push_max_vel
         self.joint_qd[:, :2] = uniform(-v, v, (self.num_envs, 2), self.generator, self.torch_device)
         newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
 
