@@ -136,10 +136,11 @@ def _write_json(path: Path, data: dict) -> None:
 def _ppo_stage(cfg: Config, scale: Scale, run_dir: Path, name: str, env, make_hook=None) -> dict:
     """Build PPO for ``env``, resume it if asked, train, and record the result; ``make_hook(alg)`` gives the
     between-iteration hook."""
-    from decap_diff.policies.ppo import build_ppo, load_checkpoint, train_stage
+    from decap_diff.policies.ppo import build_ppo, build_rollout, load_checkpoint, train_stage
 
     stage_dir = run_dir / name
     alg = build_ppo(env, cfg.train.ppo, cfg.train.seed + scale.dist.rank, scale.dist)
+    rollout = build_rollout(env, alg, cfg.train.rollout, scale.dist)
     hook = make_hook(alg) if make_hook is not None else None
     start, resumed_wall_s = 0, 0.0
     checkpoint = stage_dir / "checkpoint.pt"
@@ -160,7 +161,7 @@ def _ppo_stage(cfg: Config, scale: Scale, run_dir: Path, name: str, env, make_ho
         result = train_stage(env, alg, name, scale.iterations, stage_dir, writer, start_iteration=start,
                              save_interval=scale.save_interval, log_interval=cfg.train.log_interval,
                              keep_checkpoints=cfg.train.keep_checkpoints, between_iterations=hook, dist=scale.dist,
-                             resumed_wall_s=resumed_wall_s)
+                             resumed_wall_s=resumed_wall_s, rollout=rollout)
     finally:
         if writer is not None:
             writer.close()

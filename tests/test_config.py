@@ -36,6 +36,7 @@ def test_the_default_configuration_is_valid():
     ("train__save_interval", 0, "train.save_interval=0: must be >= 1 or -1"),
     ("train__log_interval", 0, "train.log_interval=0: must be >= 1"),
     ("train__ppo__num_mini_batches", 0, "train.ppo.num_mini_batches=0: must be >= 1"),
+    ("train__rollout", "cuda", "train.rollout='cuda': valid: auto, eager, graph"),
     ("env__episode_length_s", 0.0, "env.episode_length_s=0.0: must be > 0"),
     ("env__episode_length_s", 0.01, "shorter than one control step"),
     ("stage", "bogus", "stage='bogus': valid: position, collect, torque, all"),

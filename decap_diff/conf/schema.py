@@ -17,6 +17,10 @@ STAGES = ("position", "collect", "torque", "all")
 PPO_UPDATES = ("auto", "rsl", "sync_free", "graph")
 """``train.ppo.update``: rsl-rl-lib's update, the same without host reads, or that captured in a CUDA graph;
 ``auto`` is ``graph`` on one CUDA device and ``rsl`` otherwise (see :mod:`decap_diff.policies.update`)."""
+ROLLOUTS = ("auto", "eager", "graph")
+"""``train.rollout``: the rollout's policy steps run eagerly, or replay CUDA graphs of the act and of the env's torch
+side around the physics graph; ``auto`` is ``graph`` on one CUDA device and ``eager`` otherwise (see
+:mod:`decap_diff.policies.rollout`)."""
 LOGGERS = ("tensorboard", "wandb")
 """Values of ``train.logger``."""
 
@@ -148,6 +152,9 @@ class TrainCfg:
             controllers (``summary.json["quality"]``, :func:`decap_diff.quality.quality_card`: forward command at
             0.8 x the training |v_x|, 16 worlds on CUDA and 2 on a CPU, 2 s settling then 8 s measured); ``false``
             skips them.
+        rollout: ``eager``, ``graph`` (each policy step of the rollouts replays CUDA graphs of the act and of the
+            env's torch side around the physics graph) or ``auto`` (``graph`` on one CUDA device, else ``eager``):
+            see :mod:`decap_diff.policies.rollout`.
     """
 
     iterations: int = -1
@@ -161,6 +168,7 @@ class TrainCfg:
     eval_steps: int = 500
     eval_at: list[int] = field(default_factory=list)
     quality: bool = True
+    rollout: str = "auto"
     ppo: PPOCfg = field(default_factory=PPOCfg)
     collect: CollectCfg = field(default_factory=CollectCfg)
     learnable: LearnableUpdateCfg = field(default_factory=LearnableUpdateCfg)
@@ -246,6 +254,7 @@ def validate(cfg: Config) -> None:
         at_least(f"train.ppo.{key}", getattr(ppo, key), 1)
     positive("train.ppo.learning_rate", ppo.learning_rate)
     need(ppo.update in PPO_UPDATES, "train.ppo.update", ppo.update, f"valid: {', '.join(PPO_UPDATES)}")
+    need(train.rollout in ROLLOUTS, "train.rollout", train.rollout, f"valid: {', '.join(ROLLOUTS)}")
     at_least("train.learnable.interval", train.learnable.interval, 1)
     at_least("train.learnable.worlds", train.learnable.worlds, 1)
     need(0 < train.learnable.horizon_s <= 0.2, "train.learnable.horizon_s", train.learnable.horizon_s,

@@ -3,7 +3,7 @@
 rsl-rl-lib's ``OnPolicyRunner`` hides the loop this library needs to open: the prior weight is read at every env
 step, schedules take feedback between iterations, progress has an ETA, checkpoints are atomic and resumable, and
 no host sync happens inside a rollout (its NaN check reads every step back; the env resets non-finite worlds
-itself and counts them).
+itself and counts them), whose policy steps can replay CUDA graphs (:mod:`decap_diff.policies.rollout`).
 """
 
 from __future__ import annotations
@@ -70,6 +70,21 @@ def resolve_update(update: str, device: torch.device, dist: DistInfo = SINGLE) -
     if update != "auto":
         return update
     return "graph" if device.type == "cuda" and not dist.enabled else "rsl"
+
+
+def resolve_rollout(rollout: str, device: torch.device, dist: DistInfo = SINGLE) -> str:
+    """``train.rollout`` as it runs: ``auto`` is ``graph`` on one CUDA device, else ``eager``."""
+    if rollout != "auto":
+        return rollout
+    return "graph" if device.type == "cuda" and not dist.enabled else "eager"
+
+
+def build_rollout(env, alg, rollout: str = "auto", dist: DistInfo = SINGLE):
+    """The rollout's policy step for ``env`` and ``alg`` (:class:`~decap_diff.policies.rollout.RolloutStep`),
+    captured as CUDA graphs when ``rollout`` resolves to ``graph``."""
+    from decap_diff.policies.rollout import RolloutStep
+
+    return RolloutStep(env, alg, graph=resolve_rollout(rollout, env.torch_device, dist) == "graph")
 
 
 def build_ppo(env, cfg: PPOCfg, seed: int, dist: DistInfo = SINGLE):
@@ -202,14 +217,20 @@ class EpisodeWindow:
         return (reward / total, length / total) if total > 0 else (None, None)
 
 
-def collect_rollout(env, alg, obs):
+def collect_rollout(env, alg, obs, step=None):
     """One PPO rollout: ``num_steps_per_env`` steps of ``env`` into ``alg``'s storage, then the returns (GAE), with
-    no autograd; returns the last observations."""
+    no autograd; returns the last observations.
+
+    Args:
+        step: The policy step (:func:`build_rollout`, which may replay CUDA graphs); ``None`` runs it eagerly.
+    """
+    if step is None:
+        from decap_diff.policies.rollout import RolloutStep
+
+        step = RolloutStep(env, alg)
     with torch.inference_mode():
         for _ in range(alg.storage.num_transitions_per_env):
-            actions = alg.act(obs)
-            obs, rewards, dones, extras = env.step(actions)
-            alg.process_env_step(obs, rewards, dones, extras)
+            obs = step(obs)[0]
         alg.compute_returns(obs)
     return obs
 
@@ -243,7 +264,7 @@ def _format_eta(seconds: float) -> str:
 def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, start_iteration: int = 0,
                 save_interval: int = 50, log_interval: int = 10, keep_checkpoints: int = 5,
                 between_iterations: Callable[[int, dict], dict] | None = None, dist: DistInfo = SINGLE,
-                resumed_wall_s: float = 0.0) -> StageResult:
+                resumed_wall_s: float = 0.0, rollout=None) -> StageResult:
     """Run PPO for ``iterations`` iterations, logging to ``writer`` and checkpointing into ``out_dir``.
 
     Args:
@@ -264,6 +285,7 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
             FPS the whole job's, and only rank 0 writes checkpoints and prints.
         resumed_wall_s: Training-loop seconds already spent before ``start_iteration`` (a resumed run's earlier
             segments, from the checkpoint): the stage's ``wall_s`` and the checkpoints count them too.
+        rollout: The rollout's policy step (:func:`build_rollout`); ``None`` runs it eagerly.
     """
     if dist.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -277,7 +299,7 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
     warm_start = None  # end of this segment's first iteration: the ETA leaves out its compile and capture time
     for it in range(start_iteration, iterations):
         t0 = time.time()
-        obs = collect_rollout(env, alg, obs)
+        obs = collect_rollout(env, alg, obs, rollout)
         t1 = time.time()
         losses = alg.update()
         t2 = time.time()
