@@ -4,8 +4,10 @@
 update, statistics) with a device sync around each, and reports seconds per iteration of each phase beside the
 unsynchronised iteration time measured in the same run (the syncs remove overlap, so the phases add up to more).
 ``update`` times one PPO update of each path (rsl-rl-lib's, sync-free, CUDA graph) on one stored rollout and
-reports how far their networks end apart. ``packed`` times ``decap_diff.train`` runs (the overrides after ``--``)
-alone and ``--runs`` of them side by side (``decap_diff.sweep``), and how far the same seed ends apart.
+reports how far their networks end apart. ``train --rollout eager,graph`` times PPO iterations with each rollout
+step (eager, or replayed CUDA graphs: ``decap_diff.policies.rollout``) in the same run. ``packed`` times
+``decap_diff.train`` runs (the overrides after ``--``) alone and ``--runs`` of them side by side
+(``decap_diff.sweep``), and how far the same seed ends apart.
 
 Every mode also measures raw physics on the same model and world count in the same run (the substeps alone,
 graph-captured, under fixed random torques) and reports ``ratio`` = measured / raw. Policy steps per second
@@ -20,8 +22,17 @@ import sys
 import time
 from dataclasses import replace
 
-from decap_diff.conf.schema import PPO_UPDATES
+from decap_diff.conf.schema import PPO_UPDATES, ROLLOUTS
 from decap_diff.deploy.cli import positive
+
+
+def _rollouts(text: str) -> list[str]:
+    """``--rollout``: one mode of :data:`ROLLOUTS` or several, comma-separated, each timed once."""
+    modes = [m.strip() for m in text.split(",") if m.strip()]
+    bad = [m for m in modes if m not in ROLLOUTS]
+    if not modes or bad or len(set(modes)) != len(modes):
+        raise argparse.ArgumentTypeError(f"{text!r}: one or more distinct of {', '.join(ROLLOUTS)}, comma-separated")
+    return modes
 
 
 def _sync(device) -> None:
@@ -62,25 +73,46 @@ def env_steps(env, steps: int) -> float:
     return steps * env.num_envs / (time.perf_counter() - t0)
 
 
-def train_iterations(env, iterations: int, update: str = "rsl") -> dict:
-    """Policy steps/s of full PPO iterations (rollout + update), and the split of one iteration's time."""
+def train_iterations(env, iterations: int, update: str = "rsl", rollout: str = "eager") -> dict:
+    """Policy steps/s of full PPO iterations (rollout + update), after one warm-up iteration (which also captures
+    the graphs of ``graph`` updates and rollouts)."""
     from decap_diff.conf.schema import PPOCfg
-    from decap_diff.policies.ppo import build_ppo, train_stage
+    from decap_diff.policies.ppo import build_ppo, build_rollout, train_stage
 
     alg = build_ppo(env, PPOCfg(update=update), seed=0)
+    step = build_rollout(env, alg, rollout)
     import tempfile
     from pathlib import Path
 
     with tempfile.TemporaryDirectory() as tmp:
-        train_stage(env, alg, "bench", 1, Path(tmp), None, log_interval=10**9)  # warm-up
+        train_stage(env, alg, "bench", 1, Path(tmp), None, log_interval=10**9, rollout=step)  # warm-up
         _sync(env.model.device)
-        t0 = time.perf_counter()
+        eager_before, t0 = step.eager_steps, time.perf_counter()
         result = train_stage(env, alg, "bench", iterations, Path(tmp), None, log_interval=10**9,
-                             save_interval=10**9)
+                             save_interval=10**9, rollout=step)
         _sync(env.model.device)
     elapsed = time.perf_counter() - t0
     steps = alg.storage.num_transitions_per_env * env.num_envs * iterations
-    return {"policy_steps_per_s": steps / elapsed, "iteration_s": elapsed / iterations, "stage_fps_mean": result.fps}
+    return {"policy_steps_per_s": steps / elapsed, "iteration_s": elapsed / iterations, "stage_fps_mean": result.fps,
+            "rollout_graph": step.graph, "rollout_captured": step.captured,
+            "eager_steps": step.eager_steps - eager_before}  # of the timed steps (all of them for eager)
+
+
+def rollout_comparison(env, iterations: int, update: str, rollouts: list[str], raw: float) -> dict:
+    """:func:`train_iterations` for each rollout mode in turn on ``env`` (every world reset before each), with each
+    mode's ratio to raw physics and, when both ran, the graph rollout's speed-up over the eager one."""
+    import torch
+
+    out = {}
+    for mode in rollouts:
+        env._reset_worlds(torch.ones(env.num_envs, dtype=torch.bool, device=env.torch_device))
+        env.pop_episode_stats()
+        figures = train_iterations(env, iterations, update, mode)
+        figures["ratio"] = figures["policy_steps_per_s"] / raw
+        out[mode] = figures
+    if "graph" in out and "eager" in out:
+        out["graph_over_eager"] = out["graph"]["policy_steps_per_s"] / out["eager"]["policy_steps_per_s"]
+    return out
 
 
 PHASES = ("physics", "env_torch", "actor", "storage", "returns", "update", "stats")
@@ -194,6 +226,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="MuJoCo-Warp line-search iterations (default: SimCfg's)")
     parser.add_argument("--update", default="auto", choices=PPO_UPDATES,
                         help="PPO update of train/profile (decap_diff.policies.update)")
+    parser.add_argument("--rollout", default="auto", type=_rollouts,
+                        help="train: the rollout's policy step, or several comma-separated to time each in this run "
+                             f"(e.g. eager,graph); each of {', '.join(ROLLOUTS)} (decap_diff.policies.rollout); "
+                             "profile always steps eagerly")
     parser.add_argument("--json", default="", help="write the result here")
     parser.add_argument("--runs", type=positive(int), default=4, help="packed: runs side by side (4)")
     parser.add_argument("--root", default="runs/bench_packed", help="packed: folder of the timed runs")
@@ -258,9 +294,13 @@ def main(argv: list[str] | None = None) -> int:
         from decap_diff.policies.ppo import resolve_update
 
         result["update"] = resolve_update(args.update, env.torch_device)
-        result.update(train_iterations(env, max(1, args.steps), args.update))
         if args.mode == "profile":
+            result.update(train_iterations(env, max(1, args.steps), args.update))
             result.update(profile_iterations(env, max(1, args.steps), args.update))
+        else:  # the first rollout mode listed gives the top-level figures, every one its own entry
+            result["rollouts"] = rollout_comparison(env, max(1, args.steps), args.update, args.rollout, raw)
+            result["rollout"] = args.rollout[0]
+            result.update({k: v for k, v in result["rollouts"][args.rollout[0]].items() if k != "ratio"})
     result["ratio"] = result["policy_steps_per_s"] / raw
     # share of the timed env steps' world-steps in which the solver hit a limit (raw physics steps are not counted)
     stats = env.pop_episode_stats()

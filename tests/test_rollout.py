@@ -335,3 +335,21 @@ def test_graph_rollout_matches_eager(case):
     assert replays > 0 and replays + step.eager_steps == steps, (replays, step.eager_steps)
     _assert_same_runs(graph, eager)
 
+
+def test_bench_times_both_rollouts_in_one_run(tmp_path):
+    import json
+
+    from decap_diff import bench
+
+    path = tmp_path / "bench.json"
+    assert bench.main(["train", "--device", "cpu", "--worlds", "2", "--steps", "1", "--rollout", "eager,graph",
+                       "--json", str(path)]) == 0
+    result = json.loads(path.read_text())
+    assert set(result["rollouts"]) == {"eager", "graph", "graph_over_eager"}
+    for mode in ("eager", "graph"):
+        figures = result["rollouts"][mode]
+        assert figures["policy_steps_per_s"] > 0 and figures["ratio"] > 0
+        assert not figures["rollout_graph"]  # a CPU steps eagerly
+    assert result["rollout"] == "eager" and result["ratio"] == result["rollouts"]["eager"]["ratio"]
+    with pytest.raises(SystemExit):
+        bench.main(["train", "--rollout", "eager,cuda"])
