@@ -322,13 +322,22 @@ def test_graph_rollout_on_a_cpu_runs_eagerly(decap_env):
 # --- the captured rollout against the eager one (GPU) ---------------------------------------------------------------
 
 
+def _deterministic(env):
+    """MuJoCo-Warp's deterministic mode (stable contact and constraint order, order-invariant atomics): without it
+    two eager GPU runs of the same seed may already differ in the last bits, which contact dynamics and PPO grow."""
+    from mujoco_warp import DeterminismType
+
+    env.solver.mjw_model.opt.deterministic = int(DeterminismType.ALL)  # before the first step captures the physics
+    return env
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a CUDA device")
 @pytest.mark.parametrize("case", list(CASES))
 def test_graph_rollout_matches_eager(case):
     """Replayed CUDA graphs give the eager rollout bit for bit: same kernels on the same inputs, the same Philox
     offsets (pushes every 3 steps run eagerly between replays, on the same generators)."""
-    eager = _train(_make(case, device="cuda", worlds=4), "eager")
-    graph = _train(_make(case, device="cuda", worlds=4), "graph")
+    eager = _train(_deterministic(_make(case, device="cuda", worlds=4)), "eager")
+    graph = _train(_deterministic(_make(case, device="cuda", worlds=4)), "graph")
     step, steps = graph["step"], ITERATIONS * PPO_CFG.num_steps_per_env
     assert step.captured and not eager["step"].captured
     replays = int(step.replays)  # counted by the captured graph itself, so these steps did replay it
