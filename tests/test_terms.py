@@ -44,6 +44,7 @@ def _frame(**values) -> Frame:
         "ref_foot_pos_b": torch.zeros(W, F, 3),
         "ref_foot_height": torch.zeros(W, F),
         "foot_touchdown_air_time": torch.zeros(W, F),
+        "terminated": torch.zeros(W),
     }
     fields.update({name: t(value) for name, value in values.items()})
     return Frame(**fields, shaping=SHAPING)
@@ -136,7 +137,19 @@ CASES = {
         {"commands": [[0.0, 0.0, 0.0], [0.0, 0.0, 0.5]], "joint_pos_rel": [[0.1, -0.2, 0.0], [0.5, 0.5, 0.5]]},
         [0.3, 0.0],
     ),
+    # Two feet: world 0 stands on foot 1 alone (single stance) -> 1; world 1 on both -> 0.
+    "feet_half_contact": ({"foot_contact": [[0.0, 1.0], [1.0, 1.0]]}, [1.0, 0.0]),
+    # World 0 fell at this step -> 1; world 1 goes on (or ran out of time) -> 0.
+    "is_terminated": ({"terminated": [1.0, 0.0]}, [1.0, 0.0]),
 }
+
+
+def test_feet_half_contact_counts_a_hexapod_tripod():
+    # Six feet: three down (a tripod) -> 1; four down -> 0; all in the air -> 0.
+    contact = torch.tensor([[1, 0, 0, 1, 1, 0], [1, 1, 0, 1, 1, 0], [0, 0, 0, 0, 0, 0]], dtype=torch.float32)
+    frame = Frame(**{**{k: v for k, v in vars(_frame()).items() if k not in ("foot_contact", "shaping")},
+                     "foot_contact": contact}, shaping=SHAPING)
+    torch.testing.assert_close(terms.feet_half_contact(frame), torch.tensor([1.0, 0.0, 0.0]))
 
 
 def test_every_reward_term_has_a_hand_computed_case():

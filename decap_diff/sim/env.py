@@ -649,6 +649,7 @@ class LeggedEnv:
         self.nonfinite_count += nonfinite.sum()
         self.time_out_buf = self.episode_length_buf >= self.max_episode_length
         self.reset_buf = contact | tilted | nonfinite | self.time_out_buf
+        f.terminated = (contact | tilted | nonfinite).float()  # the failures (is_terminated), not the time limit
         # per cause (TERMINATIONS order); a world ending for two causes at once counts under both
         self._termination_counts += torch.stack([contact, tilted, nonfinite, self.time_out_buf]).sum(dim=1)
 

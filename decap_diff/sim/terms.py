@@ -3,7 +3,8 @@
 Rewards follow the paper's Table I (task and shaping) and Table II (imitation); where the paper and the original
 code differ, the original code's constants are used (``shared/reference/decap_method.md``) and the docstring says
 so. Position-stage shaping against a crouched shuffle (base height, feet air time, swing height, soft joint limits,
-stand still; legged_gym's set, their targets in :class:`ShapingTargets`) is not in the paper's tables. Every reward
+stand still; legged_gym's set, their targets in :class:`ShapingTargets`; for a biped also half the feet in contact
+and a termination penalty, the DecAP authors' Cassie terms) is not in the paper's tables. Every reward
 returns shape ``(world_count,)``; the environment multiplies by weight x control dt.
 """
 
@@ -72,6 +73,7 @@ class Frame:
     ref_foot_pos_b: Tensor | None = None  # (W, F, 3) r̂ᵉ [m]
     ref_foot_height: Tensor | None = None  # (W, F) r̂ᶻ [m]
     foot_touchdown_air_time: Tensor | None = None  # (W, F) [s] air time of a swing ending at this step, else 0
+    terminated: Tensor | None = None  # (W,) 1 where the episode ends at this step by a failure (not the time limit)
     shaping: ShapingTargets | None = None
 
 
@@ -224,6 +226,21 @@ def stand_still_l1(f: Frame) -> Tensor:
     return torch.sum(torch.abs(f.joint_pos_rel), dim=1) * (1.0 - _moving_command(f))
 
 
+def feet_half_contact(f: Frame) -> Tensor:
+    """1 where exactly half the feet touch the ground, else 0: a biped's single stance, a hexapod's tripod.
+
+    The DecAP authors' ``no_fly`` (``cassie.py``: one of two feet; ``yuna.py``: three of six), after legged_gym's
+    Cassie: it pays for stepping with one foot at a time instead of hopping or shuffling on both.
+    """
+    return (torch.sum(f.foot_contact, dim=1) * 2 == f.foot_contact.shape[1]).float()
+
+
+def is_terminated(f: Frame) -> Tensor:
+    """1 where the episode ends at this step by a failure, not the time limit (penalty; legged_gym's
+    ``termination``): without it a policy whose per-step reward is negative earns more by falling early."""
+    return f.terminated
+
+
 REWARD_TERMS: dict[str, Callable[[Frame], Tensor]] = {
     fn.__name__: fn
     for fn in (
@@ -246,6 +263,8 @@ REWARD_TERMS: dict[str, Callable[[Frame], Tensor]] = {
         feet_swing_height_l2,
         joint_pos_limits_l1,
         stand_still_l1,
+        feet_half_contact,
+        is_terminated,
     )
 }
 
