@@ -129,3 +129,68 @@ def test_go1_trains_its_torque_stage_on_the_randomized_robot_by_default():
     assert not is_identity(_env_cfg(both, "position").randomization)
     for plain in (_composed("robot=go1", "randomization=none"), _composed("robot=go1_decap")):
         assert is_identity(_env_cfg(plain, "decap_torque").randomization)
+
+
+NEW_ROBOTS = ("cassie_decap", "daisy", "daisy_decap")  # issue 19's robots
+
+
+@pytest.mark.parametrize("robot", NEW_ROBOTS)
+@pytest.mark.parametrize("extra", [(), ("rewards=paper",), ("randomization=none",), ("prior=none",)])
+def test_each_new_robots_composed_config_is_valid(robot, extra):
+    cfg = _composed(f"robot={robot}", *extra)
+    validate(cfg)
+    assert cfg.env.robot == robot
+    if "rewards=paper" in extra:
+        assert cfg.env.position_rewards == {}  # the paper's pure Table I position stage, whatever the robot sets
+
+
+@pytest.mark.parametrize(("robot", "nominal"), [
+    ("go1", 0.28), ("go1_decap", 0.28),  # the authors' Go1 base_height_target
+    ("cassie_decap", 0.9205),  # the DecAP pose touching the ground (no public reference height)
+    ("daisy", 0.2499),
+    ("daisy_decap", 0.2540),  # the authors' Yuna reference settles at 0.255-0.264 m
+])
+def test_each_robots_base_height_target_is_its_specs_nominal_height(robot, nominal):
+    from decap_diff.robots import get_spec
+    from decap_diff.robots.spec import nominal_base_height
+
+    cfg = _composed(f"robot={robot}")
+    assert cfg.env.shaping.base_height == 0.0  # 0: the env takes the spec's nominal height (LeggedEnv._shaping_targets)
+    spec = get_spec(robot)
+    assert nominal_base_height(spec) == pytest.approx(nominal, abs=1e-4)
+    assert nominal_base_height(spec) < spec.spawn_height  # spawned above it, not into the ground
+    # swing apex above the foot's resting centre, and below the base
+    assert spec.foot_radius < cfg.env.shaping.swing_height < nominal_base_height(spec)
+
+
+def test_cassie_shapes_a_bipeds_position_stage_and_observes_its_angular_velocity():
+    cfg = _composed("robot=cassie_decap")
+    shaping = cfg.env.position_rewards
+    # the authors' Cassie: feet air time 2, no_fly 0.25, termination -200, no stand-still term
+    assert shaping["feet_air_time"] == 2.0 and shaping["feet_half_contact"] == 0.25
+    assert shaping["is_terminated"] == -200.0 and shaping["stand_still_l1"] == 0.0
+    assert shaping["base_height_l2"] == -30.0  # the rest of rewards=shaped
+    assert cfg.env.shaping.soft_joint_limit == 0.95
+    assert cfg.env.policy_obs[0] == "base_ang_vel" and "base_lin_vel" not in cfg.env.policy_obs
+    assert cfg.env.imitation_rewards["imitation_base_height_l2"] == -10.0
+    assert _composed("robot=go1").env.position_rewards.get("is_terminated") is None  # Go1's shaping is unchanged
+
+
+@pytest.mark.parametrize(("robot", "mass", "noise"), [
+    ("cassie_decap", [0.0, 0.0], {"joint_pos_rel": 0.01, "joint_vel": 1.5, "projected_gravity": 0.05,
+                                  "base_ang_vel": 0.2}),
+    ("daisy", [-1.0, 3.0], {}),
+    ("daisy_decap", [-1.0, 3.0], {}),
+])
+def test_cassie_and_daisy_train_their_torque_stage_on_the_authors_randomization(robot, mass, noise):
+    from decap_diff.sim.randomization import is_identity
+    from decap_diff.train import _env_cfg
+
+    cfg = _composed(f"robot={robot}")
+    r = cfg.env.randomization
+    assert list(r.friction) == [0.5, 1.25] and list(r.added_base_mass) == mass
+    assert (r.push_interval_s, r.push_max_vel) == (15.0, 1.0) and r.obs_noise == noise
+    assert not is_identity(_env_cfg(cfg, "decap_torque").randomization)
+    assert is_identity(_env_cfg(cfg, "position").randomization)  # the teacher: the nominal robot
+    assert is_identity(_env_cfg(cfg, "decap_torque", randomized=False).randomization)  # collection, evaluation
+    assert is_identity(_env_cfg(_composed(f"robot={robot}", "randomization=none"), "decap_torque").randomization)

@@ -355,7 +355,9 @@ def daisy_decap() -> RobotSpec:
         # Feet 0.22395 m below the base origin in the default pose + 0.03 = 0.254 m first contact; DecAP spawns at
         # 0.3 m (a 4.6 cm drop), we spawn 2 cm above first contact instead (as for go1_decap).
         spawn_height=0.275,
-        # Kp 300: DecAP's hexapod. Kd: [own] (the figure is not in our sources). The default-pose joint inertias
+        # Kp 300: DecAP's hexapod. Kd: [own]; the authors' yuna_config.py gives 0.05 / 0.01 / 0.05, damping
+        # ratios 0.0035 / 0.0007 / 0.013 at the inertias below (undamped; experiments/results/ROBOTS_PREP.md).
+        # The default-pose joint inertias
         # (mass-matrix diagonal, no armature) are 0.166 (base), 0.177 (shoulder) and 0.0125 (elbow) kg·m²;
         # Kd = 6 / 6 / 1.5 gives damping ratios 0.43 / 0.41 / 0.39 with the leg in the air and Kd·dt/I <= 0.6 at
         # dt 0.005 (0.43 with the yaml's armature floor), inside the explicit-PD bound of 2.
