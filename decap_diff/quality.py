@@ -5,7 +5,8 @@ the controller's networks in the loop as :mod:`decap_diff.play` runs them; after
 (:data:`TRANSIENT_S`), per foot: duty factor, stance and swing durations, touch-downs per second and the foot
 clearance (the highest foot-sphere bottom above the ground in each complete swing); per world: base height,
 forward velocity, posture. A world falls at its first step with the base below
-:func:`decap_diff.metrics.collapse_height`, |roll| or |pitch| above the tilt limit, or a non-finite base height.
+:func:`decap_diff.metrics.collapse_height`, |roll| or |pitch| above the tilt limit, a termination link of the spec
+on the ground (the training env's contact termination) or a non-finite base height.
 
 :func:`quality_card` condenses one controller's gait at the forward command into the few figures that
 ``python -m decap_diff.train`` writes to ``summary.json["quality"]``; ``experiments/gait_quality/run.py`` reports
@@ -114,7 +115,8 @@ def rollout(bundle, controller: str, commands: np.ndarray, seconds: float, devic
     spec, dev = env.spec, env.torch_device
     command = torch.as_tensor(commands, dtype=torch.float32, device=dev)
     min_height = collapse_height(spec)
-    trace = {k: [] for k in ("base_height", "foot_height", "foot_contact", "joint_pos_rel", "lin_vel", "quat")}
+    trace = {k: [] for k in ("base_height", "foot_height", "foot_contact", "joint_pos_rel", "lin_vel", "quat",
+                             "ended")}
     steps = round(seconds / policy.control_dt)
     check_every = max(1, round(1.0 / policy.control_dt))  # one host read a simulated second for the early stop
     fallen = np.zeros(env.num_envs, dtype=bool)
@@ -126,24 +128,31 @@ def rollout(bundle, controller: str, commands: np.ndarray, seconds: float, devic
             # the traces stay on the device until the end: a copy to the host every step waits for the GPU
             for key, value in (("base_height", f.base_height), ("foot_height", f.foot_height),
                                ("foot_contact", f.foot_contact > 0), ("joint_pos_rel", f.joint_pos_rel),
-                               ("lin_vel", f.base_lin_vel_b), ("quat", f.base_quat_w)):
+                               ("lin_vel", f.base_lin_vel_b), ("quat", f.base_quat_w),
+                               # A Cassie sitting on its thighs keeps its pelvis level 0.13 m up, above the
+                               # pelvis's own collapse height (0.095 m): count what training counts as a fall.
+                               ("ended", (env.body_contact[:, env.termination_index] > 0).any(dim=1))):
                 trace[key].append(value.detach().clone())
             if (step + 1) % check_every == 0 and step + 1 < steps:
-                recent = [torch.stack(trace[k][-check_every:]).cpu().numpy() for k in ("base_height", "quat")]
-                fallen |= _fell(recent[0], roll_pitch_yaw(recent[1]), min_height, cfg.max_tilt).any(axis=0)
+                recent = [torch.stack(trace[k][-check_every:]).cpu().numpy() for k in ("base_height", "quat", "ended")]
+                fallen |= _fell(recent[0], roll_pitch_yaw(recent[1]), min_height, cfg.max_tilt,
+                                recent[2]).any(axis=0)
                 if fallen.all():
                     break  # every world has fallen: nothing left to measure
     out = {k: torch.stack(v).cpu().numpy() for k, v in trace.items()}
     out["rpy"] = roll_pitch_yaw(out.pop("quat"))
-    fell = _fell(out["base_height"], out["rpy"], min_height, cfg.max_tilt)
+    fell = _fell(out["base_height"], out["rpy"], min_height, cfg.max_tilt, out.pop("ended"))
     out["fall_step"] = np.where(fell.any(axis=0), fell.argmax(axis=0), fell.shape[0])
     return out
 
 
-def _fell(height: np.ndarray, rpy: np.ndarray, min_height: float, max_tilt: float) -> np.ndarray:
-    """Fallen samples: base below ``min_height`` [m], |roll| or |pitch| above ``max_tilt`` [rad], or non-finite."""
+def _fell(height: np.ndarray, rpy: np.ndarray, min_height: float, max_tilt: float,
+          ended: np.ndarray | None = None) -> np.ndarray:
+    """Fallen samples: base below ``min_height`` [m], |roll| or |pitch| above ``max_tilt`` [rad], a termination
+    link on the ground (``ended``, same shape as ``height``, when given) or non-finite."""
     tilt = np.abs(rpy[..., :2]).max(axis=-1)
-    return (height < min_height) | (tilt > max_tilt) | ~np.isfinite(height)
+    fell = (height < min_height) | (tilt > max_tilt) | ~np.isfinite(height)
+    return fell if ended is None else fell | ended
 
 
 def figures(trace: dict[str, np.ndarray], world: int, dt: float, spec, transient_s: float = TRANSIENT_S,
