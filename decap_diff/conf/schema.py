@@ -154,7 +154,8 @@ class TrainCfg:
             skips them.
         rollout: ``eager``, ``graph`` (each policy step of the rollouts replays CUDA graphs of the act and of the
             env's torch side around the physics graph) or ``auto`` (``graph`` on one CUDA device, else ``eager``):
-            see :mod:`decap_diff.policies.rollout`.
+            see :mod:`decap_diff.policies.rollout`. The default stays ``eager`` until the graph path has run on a GPU
+            (``tests/test_rollout.py::test_graph_rollout_matches_eager`` and ``bench train --rollout eager,graph``).
     """
 
     iterations: int = -1
@@ -168,7 +169,7 @@ class TrainCfg:
     eval_steps: int = 500
     eval_at: list[int] = field(default_factory=list)
     quality: bool = True
-    rollout: str = "auto"
+    rollout: str = "eager"  # "auto" once the graph path has been checked on a GPU (benchmarks/README.md)
     ppo: PPOCfg = field(default_factory=PPOCfg)
     collect: CollectCfg = field(default_factory=CollectCfg)
     learnable: LearnableUpdateCfg = field(default_factory=LearnableUpdateCfg)
