@@ -16,7 +16,6 @@ includes the policy's reaction, not its derivative w.r.t. the state); otherwise 
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import numpy as np
@@ -63,21 +62,17 @@ class ScheduleUpdater:
             raise ValueError(f"train.learnable.horizon_s={cfg.horizon_s}: must lie in (0, {MAX_HORIZON_S}] s (longer "
                              "differentiable rollouts through contact give gradients that finite differences do not "
                              "confirm)")
-        from decap_diff.sim.sysid import training_step_figures
+        from decap_diff.sim.sysid import twin_settings
 
         self.env = env
         self.cfg = cfg
         group_count = env.schedule.group_count
-        twin = dataclasses.asdict(cfg.twin)
-        step = training_step_figures(env.sim_cfg, cfg.dt) if twin.pop("match_training_step") else {
-            "min_armature": env.sim_cfg.min_armature}
-        every = step.get("loss_every", 1)
+        settings = twin_settings(cfg.twin, env.sim_cfg, cfg.dt)
+        every = settings.get("loss_every", 1)
         steps = max(1, int(round(cfg.horizon_s / cfg.dt / every))) * every
-        control_substeps = max(1, int(round(env.sim_cfg.control_dt / cfg.dt)))
         self.rollout = DiffRollout(
             env.spec,
-            DiffCfg(device=str(env.model.device), world_count=cfg.worlds, dt=cfg.dt, steps=steps,
-                    control_substeps=control_substeps, **twin, **step),
+            DiffCfg(device=str(env.model.device), world_count=cfg.worlds, dt=cfg.dt, steps=steps, **settings),
             joint_group=env.joint_groups(group_count) if group_count > 1 else None,
         )
         self.generator = torch.Generator(device="cpu").manual_seed(seed)

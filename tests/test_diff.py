@@ -199,17 +199,33 @@ def test_gradient_of_the_policy_torque_sequence(rollout, scenario):
 
 
 def test_random_directions_match_central_differences(spec):
-    # Representative subset of `python -m decap_diff.sim.diff --check --random-directions` (0.05 s, standing): the
-    # prior's weight, the policy's torque sequence, the start velocities and the contact figures, each along a seeded
-    # random direction, at a 3 % relative step.
-    from decap_diff.sim.diff import random_direction_check
+    # Representative subset of `python -m decap_diff.sim.diff --check --random-directions` (the committed table is
+    # experiments/diff/results/gradient_check_random_cpu.json): the calibrated Go1 twin as the schedule updater
+    # steps it, dropped onto the ground over 0.05 s, every parameter, input and contact figure along a seeded random
+    # direction against the check's reference (difference ladder, or the tape's integral where the ladder is rough).
+    from decap_diff.sim.diff import drop_scenario, random_direction_check
+    from decap_diff.sim.sysid import calibrated_twin_cfg
 
-    rollout = DiffRollout(spec, DiffCfg(device="cpu", world_count=2, steps=100))
-    check = random_direction_check(rollout, standing_scenario(rollout), weights=WEIGHT, rel_eps=0.03,
-                                   wrt=("weight", "tau_policy", "joint_qd", "contact_ke", "contact_kf"))
-    errors = {name: entry["rel_error"] for name, entry in check["params"].items()}
+    rollout = DiffRollout(spec, calibrated_twin_cfg("go1", 0.05, world_count=2))
+    assert rollout.cfg.torque_hold == 10 and rollout.cfg.contact_ke != DiffCfg().contact_ke
+    check = random_direction_check(rollout, drop_scenario(rollout), weights=WEIGHT)
+    errors = {name: round(entry["rel_error"], 4) for name, entry in check["params"].items()}
+    assert check["passed"], errors
     assert max(errors.values()) <= TOLERANCE, errors
-    assert rollout.cfg.contact_ke == DiffCfg().contact_ke  # the finite differences put the figure back
+    assert rollout.cfg.contact_ke == calibrated_twin_cfg("go1", 0.05).contact_ke  # the differences put it back
+
+
+def test_pose_gradients_through_contact_forces(spec):
+    # Featherstone stores the contact wrench's solve-frame form over its input inside each step, and the backward
+    # pass replayed it with that value. Before DiffRollout._step restored the public wrench, the start angles'
+    # gradient of the calibrated twin standing for 0.1 s was 6.7 % off along this direction (0.8 % after), and
+    # 9-17 % along the full check's; in the air it was right.
+    from decap_diff.sim.diff import random_direction_check
+    from decap_diff.sim.sysid import calibrated_twin_cfg
+
+    rollout = DiffRollout(spec, calibrated_twin_cfg("go1", 0.1, world_count=2))
+    check = random_direction_check(rollout, standing_scenario(rollout), weights=WEIGHT, wrt=("joint_q", "joint_qd"))
+    assert check["passed"], {name: entry["rel_error"] for name, entry in check["params"].items()}
 
 
 def test_closed_loop_policy_gradient_reaches_the_actor(rollout, scenario):

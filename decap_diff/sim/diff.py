@@ -10,7 +10,10 @@ Accelerated Imitation Learning of Torque-Based Legged Locomotion Policies", IROS
 
 with ``w[g]`` the prior weight of the joint's group ``g``, records the rollout on a ``wp.Tape`` and returns the
 tracking loss and its gradients w.r.t. the prior weights (what ``LearnableSchedule.update_from_gradient`` consumes
-as dL/dw) and optionally w.r.t. Kp, Kd and the torque offset.
+as dL/dw) and optionally w.r.t. Kp, Kd, the torque offset, the policy's torques, the start state and contact
+figures. :meth:`DiffRollout.rollout` is the general form: a user loss per world (a Warp kernel run after every
+physics step, or a torch function of the recorded :class:`Trajectory`) and per-world gradients w.r.t. shared or
+per-world parameters, masses, joint armature and damping and contact figures included.
 
 Why these choices (DESIGN.md §3, "Differentiable physics"):
 
@@ -25,6 +28,14 @@ Why these choices (DESIGN.md §3, "Differentiable physics"):
 - Newton's Featherstone keeps its mass-matrix scratch buffers (M, J, P, H, L) on the solver, shared by all steps,
   so a backward pass reads the last step's mass matrix and mixes the steps' adjoints. :class:`DiffRollout` swaps in
   a private copy per step (``private_mass_matrix``); without it tape and finite differences differed by about 6 %.
+- Its ``eval_rigid_tau`` stores the contact wrench's solve-frame form over its input, and the backward pass replays
+  it with the stored value: pose gradients through contact were 9-17 % off (the right sign but not the size; with
+  a constant external force, the opposite sign). A function recorded after each step restores the public wrench
+  before the step's adjoint runs (:func:`public_body_force_kernel`).
+- Its armature enters inside a Cholesky factorisation with an empty adjoint; :meth:`DiffRollout.rollout` assembles
+  the armature's gradient from the solve's adjoint instead.
+- Worlds never interact (a ground shared by all; robots do not self-collide), so the prior's figures and the contact
+  materials are held per world: one backward pass of the sum of the worlds' losses gives each world's gradient.
 
 Contact model (Featherstone uses Newton's soft penalty contact, per shape pair the mean of both shapes' materials;
 all shapes get the same values here). Defaults, chosen for a 13 kg Go1 at dt 0.0005 s and measured against central
@@ -50,13 +61,15 @@ robot's config (``train.learnable.twin``), which :class:`decap_diff.learnable.Sc
 Entry point: ``python -m decap_diff.sim.diff --check [--robot go1] [--worlds 2] [--steps 200] [--dt 0.0005]
 [--device cpu] [--json FILE]`` compares tape gradients with central finite differences of the same forward and
 exits non-zero when their relative error exceeds the threshold (5 %); ``--random-directions [--scenarios stand,drop]
-[--horizons 0.05,0.1,0.2]`` checks every parameter, input and contact figure along a random direction instead.
+[--horizons 0.05,0.1,0.2] [--twin calibrated|default]`` checks every parameter, input and contact figure along a
+random direction instead (:func:`random_direction_check`), with the robot's calibrated twin by default.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import logging
 import math
@@ -93,7 +106,16 @@ INPUTS: tuple[str, ...] = ("tau_policy", "joint_q", "joint_qd")
 state, shapes (W, 7 + J) and (W, 6 + J)."""
 
 CONTACT_PARAMETERS: tuple[str, ...] = ("contact_ke", "contact_kf")
-"""Contact figures it can differentiate w.r.t. (one value shared by every shape; the gradient is a scalar)."""
+"""Contact figures it can differentiate w.r.t. (one value for every world; the gradient is a scalar)."""
+
+CONTACT_FIGURES: tuple[str, ...] = ("contact_ke", "contact_kd", "contact_kf", "contact_mu")
+"""Contact figures :meth:`DiffRollout.rollout` takes per world and differentiates w.r.t."""
+
+MODEL_PARAMETERS: tuple[str, ...] = ("body_mass", "joint_armature", "joint_damping") + CONTACT_FIGURES
+"""Model figures :meth:`DiffRollout.rollout` sets per call (per world or shared) and differentiates w.r.t."""
+
+ROLLOUT_PARAMETERS: tuple[str, ...] = PARAMETERS + INPUTS + ("q_ref",) + MODEL_PARAMETERS
+"""Everything :meth:`DiffRollout.rollout` takes in ``params`` and differentiates w.r.t. (``wrt``)."""
 
 MAX_DT = 0.0005
 """Largest physics step [s] whose tape gradients were found to match finite differences."""
@@ -134,6 +156,28 @@ def groups_by_name(joint_names: Sequence[str], patterns: Sequence[str]) -> np.nd
             raise ValueError(f"joint '{name}' matches none of the group patterns {list(patterns)}")
         groups.append(match)
     return np.asarray(groups, dtype=np.int32)
+
+
+@dataclass
+class Trajectory:
+    """A recorded rollout as torch tensors (float32, on the rollout's device): the start state, then the state after
+    each of the T physics steps. Shapes use W worlds, J actuated joints and B bodies per world.
+
+    Attributes:
+        joint_q: Joint coordinates (T + 1, W, 7 + J): base position [m], quaternion xyzw, joint angles [rad] (the
+            twin's own angles, without ``DiffCfg.position_lead``).
+        joint_qd: Joint velocities (T + 1, W, 6 + J): base linear and angular velocity [m/s, rad/s], joint
+            velocities [rad/s].
+        body_q: Body poses (T + 1, W, B, 7), world frame: position [m], quaternion xyzw.
+        body_qd: Body twists (T + 1, W, B, 6) as Newton's ``State.body_qd``: linear [m/s], angular [rad/s].
+        dt: Physics step [s].
+    """
+
+    joint_q: object
+    joint_qd: object
+    body_q: object
+    body_qd: object
+    dt: float
 
 
 @dataclass
@@ -256,16 +300,19 @@ def decap_torque_kernel(
     segment: int,
     q_ref: wp.array3d[float],
     tau_policy: wp.array3d[float],
-    weight: wp.array[float],
-    kp: wp.array[float],
-    kd: wp.array[float],
-    tau_offset: wp.array[float],
+    weight: wp.array2d[float],
+    kp: wp.array2d[float],
+    kd: wp.array2d[float],
+    tau_offset: wp.array2d[float],
     tau_limit: wp.array[float],
     friction: float,
     friction_velocity: float,
     joint_f: wp.array[float],
 ):
     """DecAP torque of joint j in world w [N·m] into ``joint_f``; launch dim (world_count, dof_count).
+
+    The prior's figures are per world: ``weight`` (world_count, group_count), ``kp`` / ``kd`` / ``tau_offset``
+    (world_count, dof_count), so that one backward pass gives each world's gradient apart.
 
     The law reads ``joint_q`` / ``joint_qd`` (the state its held torque was computed from), the angle as the
     training simulator would see it, ``q + lead * (qd - qd_start)`` (see ``DiffCfg.position_lead``); the smoothed
@@ -274,9 +321,9 @@ def decap_torque_kernel(
     w, j = wp.tid()
     qd = joint_qd[qd_index[w, j]]
     q = joint_q[q_index[w, j]] + lead * (qd - joint_qd_start[qd_index[w, j]])
-    prior = pd_torque(q_ref[segment, w, j], q, qd, kp[j], kd[j])
-    tau_ff = tau_policy[segment, w, j] + tau_offset[j]
-    tau = applied_torque(tau_ff, prior, weight[joint_group[j]], 1.0, tau_limit[j])
+    prior = pd_torque(q_ref[segment, w, j], q, qd, kp[w, j], kd[w, j])
+    tau_ff = tau_policy[segment, w, j] + tau_offset[w, j]
+    tau = applied_torque(tau_ff, prior, weight[w, joint_group[j]], 1.0, tau_limit[j])
     if friction > 0.0:
         tau -= friction * wp.tanh(joint_qd_now[qd_index[w, j]] / friction_velocity)
     joint_f[qd_index[w, j]] = tau
@@ -293,16 +340,18 @@ def joint_tracking_l2_kernel(
     segment: int,
     q_ref: wp.array3d[float],
     scale: float,
+    per_world: int,
     loss: wp.array[float],
 ):
-    """Add ``scale * (q - q_ref)²`` of joint j in world w to ``loss[0]``; launch dim (world_count, dof_count).
+    """Add ``scale * (q - q_ref)²`` of joint j in world w to ``loss[0]`` (``loss[w]`` with ``per_world``); launch
+    dim (world_count, dof_count).
 
     ``q`` is read as the training simulator would see it, ``q + lead * (qd - qd_start)``.
     """
     w, j = wp.tid()
     i = qd_index[w, j]
     error = joint_q[q_index[w, j]] + lead * (joint_qd[i] - joint_qd_start[i]) - q_ref[segment, w, j]
-    wp.atomic_add(loss, 0, scale * error * error)
+    wp.atomic_add(loss, w * per_world, scale * error * error)
 
 
 @wp.kernel
@@ -311,12 +360,32 @@ def base_height_l2_kernel(
     z_index: wp.array[int],
     height_ref: wp.array[float],
     scale: float,
+    per_world: int,
     loss: wp.array[float],
 ):
-    """Add ``scale * (z - height_ref)²`` of world w's base to ``loss[0]``; launch dim (world_count,)."""
+    """Add ``scale * (z - height_ref)²`` of world w's base to ``loss[0]`` (``loss[w]`` with ``per_world``); launch
+    dim (world_count,)."""
     w = wp.tid()
     error = joint_q[z_index[w]] - height_ref[w]
-    wp.atomic_add(loss, 0, scale * error * error)
+    wp.atomic_add(loss, w * per_world, scale * error * error)
+
+
+@wp.kernel
+def public_body_force_kernel(
+    body_q_com: wp.array[wp.transform],
+    body_solve_origin: wp.array[wp.vec3],
+    body_f: wp.array[wp.spatial_vector],
+):
+    """Undo ``eval_rigid_tau``'s in-place conversion of body ``b``'s external wrench; launch dim (body_count,).
+
+    Featherstone (newton 1.8) turns the public wrench (force, torque about the COM) [N, N·m] into the solve frame's
+    ``-(force, torque + x × force)``, ``x`` the COM relative to the solve origin [m], and stores it over its input.
+    """
+    b = wp.tid()
+    f = body_f[b]
+    force = -wp.spatial_top(f)
+    x = wp.transform_get_translation(body_q_com[b]) - body_solve_origin[b]
+    body_f[b] = wp.spatial_vector(force, -wp.spatial_bottom(f) - wp.cross(x, force))
 
 
 # --- rollout ----------------------------------------------------------------------------------------------------
@@ -401,6 +470,12 @@ class DiffRollout:
         model = self.model
         self.device = model.device
         self._armature = model.joint_armature.numpy().copy()  # the spec's; _apply_figures floors and scales it
+        self._joint_damping = model.joint_damping.numpy().copy()
+        self._body_mass = model.body_mass.numpy().copy()
+        self._shape_world = model.shape_world.numpy().astype(np.int64)
+        if model.body_count % cfg.world_count or np.any(model.body_world.numpy() != np.repeat(
+                np.arange(cfg.world_count), model.body_count // cfg.world_count)):
+            raise ValueError("unexpected body layout: worlds' bodies are not contiguous and equal in number")
         self._apply_figures()
 
         self.solver = newton.solvers.SolverFeatherstone(model)
@@ -422,16 +497,20 @@ class DiffRollout:
         self._tau_limit = wp.array([j.effort for j in spec.actuated_joints], dtype=float, device=self.device)
 
         shape = (cfg.segment_count, cfg.world_count, dof_count)
-        self._q_ref = wp.zeros(shape, dtype=float, device=self.device)
+        self._q_ref = wp.zeros(shape, dtype=float, device=self.device, requires_grad=True)
         self._tau_policy = wp.zeros(shape, dtype=float, device=self.device, requires_grad=True)
         self._height_ref = wp.zeros(cfg.world_count, dtype=float, device=self.device)
-        self._params = {
-            "weight": wp.zeros(self.group_count, dtype=float, device=self.device, requires_grad=True),
-            "kp": wp.zeros(dof_count, dtype=float, device=self.device, requires_grad=True),
-            "kd": wp.zeros(dof_count, dtype=float, device=self.device, requires_grad=True),
-            "tau_offset": wp.zeros(dof_count, dtype=float, device=self.device, requires_grad=True),
+        W = cfg.world_count
+        self._params = {  # per world: one backward pass gives every world's gradient (worlds do not interact)
+            "weight": wp.zeros((W, self.group_count), dtype=float, device=self.device, requires_grad=True),
+            "kp": wp.zeros((W, dof_count), dtype=float, device=self.device, requires_grad=True),
+            "kd": wp.zeros((W, dof_count), dtype=float, device=self.device, requires_grad=True),
+            "tau_offset": wp.zeros((W, dof_count), dtype=float, device=self.device, requires_grad=True),
         }
+        self._param_shapes: dict[str, tuple[int, ...]] = {}  # the shape each parameter was given in, last call
         self._loss = wp.zeros(1, dtype=float, device=self.device, requires_grad=True)
+        self._world_loss = wp.zeros(cfg.world_count, dtype=float, device=self.device, requires_grad=True)
+        self._views: list | None = None
         self._tape = wp.Tape()
         self.last_timing: dict[str, float] = {}
         log.info("differentiable rollout: %d worlds of %s, %d steps of %g s on %s", cfg.world_count, spec.name,
@@ -460,6 +539,11 @@ class DiffRollout:
         return self.layout.coord_count
 
     @property
+    def body_count(self) -> int:
+        """Bodies per world B."""
+        return self.model.body_count // self.world_count
+
+    @property
     def velocity_count(self) -> int:
         """Joint DoFs per world (free joint 6 + J)."""
         return self.layout.dof_count
@@ -477,8 +561,6 @@ class DiffRollout:
         Raises:
             ValueError: For a name outside :attr:`FIGURES` or an invalid value.
         """
-        import dataclasses
-
         unknown = sorted(set(figures) - set(self.FIGURES))
         if unknown:
             raise ValueError(f"cannot set {unknown}; figures: {', '.join(self.FIGURES)}")
@@ -513,10 +595,11 @@ class DiffRollout:
             q_ref: Reference joint angles [rad]: shape (J,), (W, J) held over the horizon, or (S, W, J) one per
                 policy step; ``None`` for the spec's default pose.
             tau_policy: Policy torque [N·m] (the scaled action), same shapes as ``q_ref``; ``None`` for zeros.
-            weights: Prior weight per group, a scalar or shape (G,), dimensionless.
-            kp: Prior stiffness per joint [N·m/rad], shape (J,) or scalar; ``None`` for the spec's ``prior_kp``.
-            kd: Prior damping per joint [N·m·s/rad], shape (J,) or scalar; ``None`` for the spec's ``prior_kd``.
-            tau_offset: Constant torque added per joint [N·m], shape (J,) or scalar; ``None`` for zeros.
+            weights: Prior weight per group, a scalar or shape (G,), dimensionless, or per world (W, G).
+            kp: Prior stiffness per joint [N·m/rad], shape (J,) or scalar, or per world (W, J); ``None`` for the
+                spec's ``prior_kp``.
+            kd: Prior damping per joint [N·m·s/rad], as ``kp``; ``None`` for the spec's ``prior_kd``.
+            tau_offset: Constant torque added per joint [N·m], as ``kp``; ``None`` for zeros.
             height_ref: Base-height reference per world [m], shape (W,) or scalar, used when
                 ``cfg.height_weight > 0``; ``None`` keeps each world's start height.
             wrt: Parameters to return gradients for, from :data:`PARAMETERS`, :data:`INPUTS` and
@@ -530,8 +613,9 @@ class DiffRollout:
 
         Returns:
             ``(loss, grads)``: the loss [rad²] and, per name in ``wrt``, dL/d(parameter): ``weight`` shape (G,),
-            ``kp`` / ``kd`` / ``tau_offset`` shape (J,), ``tau_policy`` shape (S, W, J) (per policy step of the
-            horizon, per world; a torque held over the horizon has the sum over S as its gradient),
+            ``kp`` / ``kd`` / ``tau_offset`` shape (J,) (given per world: (W, G), (W, J)), ``tau_policy`` shape
+            (S, W, J) (per policy step of the horizon, per world; a torque held over the horizon has the sum over S
+            as its gradient),
             ``joint_q`` (W, 7 + J) and ``joint_qd`` (W, 6 + J), ``contact_ke`` / ``contact_kf`` scalars.
         """
         valid = PARAMETERS + INPUTS + CONTACT_PARAMETERS
@@ -553,13 +637,210 @@ class DiffRollout:
                       "joint_qd": (self.world_count, self.velocity_count)}
             grads = {}
             for name in wrt:
+                if name in CONTACT_PARAMETERS:
+                    grads[name] = float(self._material_grad(name).sum())
+                    continue
                 grad = arrays[name].grad.numpy().astype(np.float64)
-                grads[name] = grad.sum() if name in CONTACT_PARAMETERS else grad.reshape(shapes.get(name, grad.shape))
+                if name in self._params and len(self._param_shapes[name]) < 2:
+                    grad = grad.sum(axis=0)  # a shared value: the sum of the worlds' gradients
+                grads[name] = grad.reshape(shapes.get(name, grad.shape))
             total = time.perf_counter() - start
         finally:
             tape.reset()  # zeroes every gradient the tape touched and forgets the launches, also after an error
         self.last_timing = {"forward": forward, "backward": total - forward, "total": total}
         return loss, grads
+
+    def rollout(
+        self,
+        params: dict | None = None,
+        loss_fn=None,
+        *,
+        wrt: Sequence[str] = (),
+        loss_inputs: Sequence = (),
+        policy=None,
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Rolls out on the tape and returns a user loss per world and its gradients per world.
+
+        Worlds do not interact, so one backward pass of the sum of the worlds' losses gives each world's gradient
+        apart: world w's entries of a per-world parameter, or row w for a shared one, hold dL_w/d(parameter).
+
+        Args:
+            params: Values by name (see :data:`ROLLOUT_PARAMETERS`); each shared (the shapes of
+                :meth:`loss_and_grad`, broadcast to every world) or per world (a leading W axis); absent ones take
+                the config's figures and :meth:`loss_and_grad`'s defaults (start state: the spawn pose):
+
+                - ``weight`` (G,) or (W, G); ``kp``, ``kd`` [N·m/rad, N·m·s/rad], ``tau_offset`` [N·m]: (J,) or (W, J);
+                - ``tau_policy`` [N·m], ``q_ref`` [rad]: (J,), (W, J) or per policy step (S, W, J);
+                - ``joint_q`` (W, 7 + J) or (7 + J,), ``joint_qd`` (W, 6 + J) or (6 + J,): the start state;
+                - ``body_mass`` [kg]: (B,) or (W, B), B bodies per world (the inertia tensors stay);
+                - ``joint_armature`` [kg·m²], ``joint_damping`` [N·m·s/rad] of the actuated joints: (J,) or (W, J);
+                - ``contact_ke`` [N/m], ``contact_kd`` [N·s/m], ``contact_kf`` [N·s/m], ``contact_mu``: scalar or (W,).
+                  Values apply to this call only.
+            loss_fn: The loss, one value per world:
+
+                - ``None``: the tracking loss of :meth:`loss_and_grad`, each world's own mean (their mean is
+                  :meth:`loss_and_grad`'s loss);
+                - a Warp kernel launched with dim W after every physics step, as
+                  ``loss_fn(step, joint_q, joint_qd, body_q, *loss_inputs, loss)`` with ``step`` the state index
+                  1..T, ``joint_q`` (W, 7 + J) and ``joint_qd`` (W, 6 + J) ``wp.array2d[float]``, ``body_q``
+                  (W, B) ``wp.array2d[wp.transform]``, ``loss`` (W,) ``wp.array[float]``, into which world
+                  ``w = wp.tid()`` adds (``loss[w] += ...``);
+                - a Python function of the recorded :class:`Trajectory` (torch tensors, autograd recording) that
+                  returns a torch tensor of shape (W,).
+            wrt: Names from :data:`ROLLOUT_PARAMETERS` to return gradients for.
+            loss_inputs: Extra inputs of a kernel ``loss_fn`` (Warp arrays or scalars), after ``body_q``.
+            policy: A closed-loop policy, as in :meth:`loss_and_grad`.
+
+        Returns:
+            ``(loss, grads)``: the loss per world, shape (W,) float64, and per name in ``wrt`` its gradients with a
+            world axis: ``weight`` (W, G); ``kp``, ``kd``, ``tau_offset``, ``joint_armature``, ``joint_damping``
+            (W, J); ``tau_policy``, ``q_ref`` (S, W, J); ``joint_q`` (W, 7 + J); ``joint_qd`` (W, 6 + J);
+            ``body_mass`` (W, B); contact figures (W,).
+
+        Example, the base's final height per world and its gradients w.r.t. per-world masses and the shared Kp::
+
+            @wp.kernel
+            def final_height(step: int, joint_q: wp.array2d[float], joint_qd: wp.array2d[float],
+                             body_q: wp.array2d[wp.transform], last: int, loss: wp.array[float]):
+                w = wp.tid()
+                if step == last:
+                    loss[w] += joint_q[w, 2]
+
+            loss, grads = rollout.rollout({"joint_q": q0, "body_mass": masses}, final_height,
+                                          loss_inputs=[rollout.cfg.steps], wrt=("body_mass", "kp"))
+            # loss (W,), grads["body_mass"] (W, B), grads["kp"] (W, J): row w is d(height_w)/dKp
+        """
+        import torch
+
+        params = dict(params or {})
+        unknown = sorted(set(params) - set(ROLLOUT_PARAMETERS)) + sorted(set(wrt) - set(ROLLOUT_PARAMETERS))
+        if unknown:
+            raise ValueError(f"unknown parameters {unknown}; valid: {', '.join(ROLLOUT_PARAMETERS)}")
+        W = self.world_count
+        overrides = {name: self._per_world_figure(name, params.pop(name)) for name in MODEL_PARAMETERS
+                     if name in params}
+        joint_q = params.pop("joint_q", None)
+        self._set_inputs(initial_joint_q(self.spec) if joint_q is None else joint_q, params.pop("joint_qd", None),
+                         params.pop("q_ref", None), params.pop("tau_policy", None), params.pop("weight", 1.0),
+                         params.pop("kp", None), params.pop("kd", None), params.pop("tau_offset", None), None)
+        if overrides or self._overridden:
+            self._apply_figures(overrides)
+        world_loss = self._world_loss
+        trajectory = loss_fn is not None and not isinstance(loss_fn, wp.Kernel)
+        if loss_fn is None:
+            sample = self._tracking_sampler(world_loss, per_world=True)
+        elif trajectory:
+            def sample(k, state, segment):
+                return None
+        else:
+            views = self._state_views()
+
+            def sample(k, state, segment):
+                wp.launch(loss_fn, dim=W, inputs=[k + 1, *views[k + 1], *loss_inputs], outputs=[world_loss],
+                          device=self.device)
+
+        tape = self._tape
+        start = time.perf_counter()
+        world_loss.zero_()
+        try:
+            self._forward(tape, policy, sample=sample)
+            forward = time.perf_counter() - start
+            if trajectory:
+                recorded = self._trajectory()
+                values = loss_fn(recorded)
+                if not isinstance(values, torch.Tensor) or values.shape != (W,):
+                    raise ValueError(f"loss_fn must return a torch tensor of shape ({W},), got "
+                                     f"{getattr(values, 'shape', type(values))}")
+                fields = [recorded.joint_q, recorded.joint_qd, recorded.body_q, recorded.body_qd]
+                adjoints = torch.autograd.grad(values.sum(), fields, allow_unused=True)
+                seeds = {}
+                for k, state in enumerate(self.states):
+                    for array, adjoint in zip((state.joint_q, state.joint_qd, state.body_q, state.body_qd), adjoints,
+                                              strict=True):
+                        if adjoint is not None:
+                            seeds[array] = wp.from_torch(adjoint[k].reshape(array.shape[0], -1).squeeze(-1)
+                                                         .contiguous().float(), dtype=array.dtype)
+                loss = values.detach().double().cpu().numpy()
+                tape.backward(grads=seeds)
+            else:
+                loss = world_loss.numpy().astype(np.float64)
+                tape.backward(grads={world_loss: wp.ones(W, dtype=float, device=self.device)})
+            grads = {name: self._world_grad(name) for name in wrt}
+            total = time.perf_counter() - start
+        finally:
+            tape.reset()
+        self.last_timing = {"forward": forward, "backward": total - forward, "total": total}
+        return loss, grads
+
+    def _per_world_figure(self, name: str, value) -> np.ndarray:
+        """A model figure of :meth:`rollout` as a per-world array: (W,) contact, (W, J) joint, (W, B) mass."""
+        W = self.world_count
+        size = {"body_mass": self.body_count, "joint_armature": self.dof_count,
+                "joint_damping": self.dof_count}.get(name)
+        array = _as_numpy(value, name)
+        if size is None:
+            if array.shape not in ((), (1,), (W,)):
+                raise ValueError(f"{name} must be a scalar or have shape ({W},) (per world), got {array.shape}")
+            array = np.broadcast_to(array.reshape(-1), (W,))
+        else:
+            if array.shape not in ((), (size,), (W, size)):
+                raise ValueError(f"{name} must be a scalar or have shape ({size},) (shared) or ({W}, {size}) (per "
+                                 f"world), got {array.shape}")
+            array = np.broadcast_to(array, (W, size))
+        if np.any(array < 0.0) or (name == "body_mass" and np.any(array <= 0.0)):
+            raise ValueError(f"{name} must be {'> 0' if name == 'body_mass' else '>= 0'}, got {array.tolist()}")
+        return np.ascontiguousarray(array, dtype=np.float64)
+
+    def _state_views(self) -> list[tuple[wp.array, wp.array, wp.array]]:
+        """Per state, (W, 7 + J), (W, 6 + J) and (W, B) views of its ``joint_q``, ``joint_qd`` and ``body_q``."""
+        if self._views is None:
+            W = self.world_count
+            self._views = [(s.joint_q.reshape((W, self.coord_count)), s.joint_qd.reshape((W, self.velocity_count)),
+                            s.body_q.reshape((W, self.body_count))) for s in self.states]
+        return self._views
+
+    def _armature_grad(self) -> np.ndarray:
+        """After a backward pass: dL/d(joint armature) per DoF, shape (joint_dof_count,), assembled by hand.
+
+        Featherstone (newton 1.8) solves ``(H + diag(armature)) qdd = tau`` with the armature added inside its
+        Cholesky factorisation, whose adjoint is empty: the solve's adjoint gives ``dL/dH = -t qdd^T``, with
+        ``t = (H + diag(armature))^-1 dL/dqdd`` left in the step's ``joint_solve_tmp``, and the armature receives
+        nothing. Its gradient is the diagonal of the same matrix, ``-t * qdd``, summed over the steps.
+        """
+        grad = np.zeros(self.model.joint_dof_count)
+        for state in self.states[1:]:
+            grad -= state.joint_solve_tmp.numpy() * state.joint_qdd.numpy()
+        return grad
+
+    def _trajectory(self) -> Trajectory:
+        """The latest rollout's states as torch leaf tensors that require grad (see :class:`Trajectory`)."""
+        import torch
+
+        W, B = self.world_count, self.body_count
+
+        def stack(name: str, *shape: int) -> torch.Tensor:
+            return torch.stack([wp.to_torch(getattr(s, name), requires_grad=False).reshape(W, *shape)
+                                for s in self.states]).detach().clone().requires_grad_(True)
+
+        return Trajectory(joint_q=stack("joint_q", -1), joint_qd=stack("joint_qd", -1), body_q=stack("body_q", B, 7),
+                          body_qd=stack("body_qd", B, 6), dt=self.cfg.dt)
+
+    def _world_grad(self, name: str) -> np.ndarray:
+        """After a backward pass: the gradient of :meth:`rollout`'s losses w.r.t. ``name``, with a world axis."""
+        W, J, model = self.world_count, self.dof_count, self.model
+        if name in self._params:
+            return self._params[name].grad.numpy().astype(np.float64)
+        if name in CONTACT_FIGURES:
+            return self._material_grad(name)
+        array = {"tau_policy": self._tau_policy, "q_ref": self._q_ref, "joint_q": self.states[0].joint_q,
+                 "joint_qd": self.states[0].joint_qd, "body_mass": model.body_mass,
+                 "joint_armature": model.joint_armature, "joint_damping": model.joint_damping}[name]
+        grad = array.grad.numpy().astype(np.float64)
+        if name == "joint_armature":
+            grad = grad + self._armature_grad()
+        if name in ("joint_armature", "joint_damping"):
+            return grad[self._qd_actuated()].reshape(W, J)
+        return grad if grad.ndim == 3 else grad.reshape(W, -1)
 
     def loss(
         self,
@@ -628,22 +909,48 @@ class DiffRollout:
 
     # --- internals ---
 
-    def _apply_figures(self) -> None:
-        """Write the configured contact materials, armature and joint damping into the model."""
-        cfg, model, spec = self.cfg, self.model, self.spec
+    def _apply_figures(self, overrides: dict[str, np.ndarray] | None = None) -> None:
+        """Write contact materials, armature, joint damping and body masses into the model.
+
+        The config's figures, or per world the values in ``overrides`` (names in :data:`MODEL_PARAMETERS`, shapes
+        (W,) for contact figures, (W, J) for joint figures, (W, B) for masses).
+        """
+        cfg, model, spec, W = self.cfg, self.model, self.spec, self.world_count
+        overrides = overrides or {}
         mu = spec.friction if cfg.contact_mu is None else cfg.contact_mu
-        for array, value in ((model.shape_material_ke, cfg.contact_ke), (model.shape_material_kd, cfg.contact_kd),
-                             (model.shape_material_kf, cfg.contact_kf), (model.shape_material_mu, mu)):
-            array.fill_(value)
-        actuated = np.zeros(model.joint_dof_count, dtype=bool)
-        actuated[self._qd_actuated()] = True
-        armature = np.where(actuated, np.maximum(self._armature, cfg.min_armature) * cfg.armature_scale,
-                            self._armature)
+        robot = self._shape_world >= 0
+        for name, array, value in (("contact_ke", model.shape_material_ke, cfg.contact_ke),
+                                   ("contact_kd", model.shape_material_kd, cfg.contact_kd),
+                                   ("contact_kf", model.shape_material_kf, cfg.contact_kf),
+                                   ("contact_mu", model.shape_material_mu, mu)):
+            # A contact's figure is the mean of its two shapes' (Newton's penalty contact). The ground, shared by
+            # all worlds, holds 0 and world w's shapes twice its figure: every ground contact of world w sees
+            # world w's figure, and the gradient w.r.t. it is world w's shapes' alone (robots do not self-collide).
+            per_world = overrides.get(name, np.full(W, value))
+            values = np.zeros(model.shape_count)
+            values[robot] = 2.0 * np.asarray(per_world)[self._shape_world[robot]]
+            array.assign(values.astype(np.float32))
+        actuated = self._qd_actuated()
+        armature = self._armature.copy()
+        armature[actuated] = np.maximum(armature[actuated], cfg.min_armature) * cfg.armature_scale
+        if "joint_armature" in overrides:
+            armature[actuated] = overrides["joint_armature"].reshape(-1)
         model.joint_armature.assign(armature.astype(np.float32))
+        damping = self._joint_damping.copy()
         if cfg.joint_damping is not None:
-            damping = model.joint_damping.numpy()
             damping[actuated] = cfg.joint_damping
-            model.joint_damping.assign(damping)
+        if "joint_damping" in overrides:
+            damping[actuated] = overrides["joint_damping"].reshape(-1)
+        model.joint_damping.assign(damping.astype(np.float32))
+        mass = overrides["body_mass"].reshape(-1) if "body_mass" in overrides else self._body_mass
+        model.body_mass.assign(np.asarray(mass, np.float32))
+        self._overridden = bool(overrides)
+
+    def _material_grad(self, name: str) -> np.ndarray:
+        """dL/d(contact figure ``name``) per world, shape (W,), from the shapes' gradients (see _apply_figures)."""
+        grad = getattr(self.model, "shape_material_" + name.removeprefix("contact_")).grad.numpy().astype(np.float64)
+        robot = self._shape_world >= 0
+        return 2.0 * np.bincount(self._shape_world[robot], weights=grad[robot], minlength=self.world_count)
 
     def _qd_actuated(self) -> np.ndarray:
         """Indices of the actuated joints' DoFs in ``joint_qd`` over all worlds, shape (W * J,)."""
@@ -655,11 +962,13 @@ class DiffRollout:
         """The policy torque per policy step of the latest rollout [N·m], shape (S, W, J) (closed loop: as computed)."""
         return self._tau_policy.numpy().astype(np.float64)
 
-    def _forward(self, tape, policy=None) -> float:
+    def _forward(self, tape, policy=None, sample=None) -> float:
         """Runs the rollout from ``states[0]`` (recording kernels on ``tape`` unless ``None``); returns the loss.
 
         With a ``policy`` (see :meth:`loss_and_grad`), each policy step's torque is computed from the twin's state
-        at its start, outside the tape, before that step's kernels are recorded.
+        at its start, outside the tape, before that step's kernels are recorded. ``sample(k, state, segment)``
+        launches the loss kernels after physics step k (state ``states[k + 1]``); ``None`` adds the tracking loss
+        into ``_loss`` every ``cfg.loss_every`` steps.
         """
         import newton
 
@@ -669,9 +978,11 @@ class DiffRollout:
         recording = tape if tape is not None else contextlib.nullcontext()
         with recording:  # taped, so that the start state's gradient includes the first step's contact forces
             newton.eval_fk(self.model, state0.joint_q, state0.joint_qd, state0)
-        samples = cfg.steps // cfg.loss_every
-        joint_scale = 1.0 / (samples * self.world_count * self.dof_count)
-        height_scale = cfg.height_weight / (samples * self.world_count)
+            # The solver bakes body masses into spatial inertias (at construction): re-derive them on the tape so
+            # that they follow the model's masses and their gradient reaches ``model.body_mass``.
+            self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
+        if sample is None:
+            sample = self._tracking_sampler(self._loss, per_world=False)
         for k in range(cfg.steps):
             segment = k // cfg.control_substeps
             state_in, state_out = self.states[k], self.states[k + 1]
@@ -686,18 +997,33 @@ class DiffRollout:
             with recording:
                 held = self.states[k - k % cfg.torque_hold]
                 self._step(state_in, state_out, self.controls[k], contacts, segment, collide=False, held=held,
-                           start=state0)
-                if (k + 1) % cfg.loss_every:
-                    continue
-                wp.launch(joint_tracking_l2_kernel, dim=(self.world_count, self.dof_count),
-                          inputs=[state_out.joint_q, state_out.joint_qd, state0.joint_qd, cfg.position_lead,
-                                  self._q_index, self._qd_index, segment, self._q_ref, joint_scale],
-                          outputs=[self._loss], device=self.device)
-                if cfg.height_weight > 0.0:
-                    wp.launch(base_height_l2_kernel, dim=self.world_count,
-                              inputs=[state_out.joint_q, self._z_index, self._height_ref, height_scale],
-                              outputs=[self._loss], device=self.device)
+                           start=state0, tape=tape)
+                sample(k, state_out, segment)
         return float(self._loss.numpy()[0])
+
+    def _tracking_sampler(self, loss: wp.array, per_world: bool):
+        """The built-in tracking loss as a ``sample`` of :meth:`_forward`, into ``loss[0]`` or ``loss[w]``: the mean
+        over samples, joints (and with ``per_world`` False worlds) of the squared joint error, plus the height term."""
+        cfg, W, J = self.cfg, self.world_count, self.dof_count
+        samples = cfg.steps // cfg.loss_every
+        worlds = 1 if per_world else W
+        joint_scale = 1.0 / (samples * worlds * J)
+        height_scale = cfg.height_weight / (samples * worlds)
+        state0 = self.states[0]
+
+        def sample(k: int, state, segment: int) -> None:
+            if (k + 1) % cfg.loss_every:
+                return
+            wp.launch(joint_tracking_l2_kernel, dim=(W, J),
+                      inputs=[state.joint_q, state.joint_qd, state0.joint_qd, cfg.position_lead, self._q_index,
+                              self._qd_index, segment, self._q_ref, joint_scale, int(per_world)],
+                      outputs=[loss], device=self.device)
+            if cfg.height_weight > 0.0:
+                wp.launch(base_height_l2_kernel, dim=W,
+                          inputs=[state.joint_q, self._z_index, self._height_ref, height_scale, int(per_world)],
+                          outputs=[loss], device=self.device)
+
+        return sample
 
     def _apply_policy(self, policy, segment: int, state) -> None:
         """Write ``policy(segment, joint_q, joint_qd)`` [N·m] into the policy torque of ``segment``."""
@@ -717,11 +1043,12 @@ class DiffRollout:
         self.pipeline.collide(state, contacts)
 
     def _step(self, state_in, state_out, control, contacts, segment: int, collide: bool = True,
-              held=None, start=None) -> None:
+              held=None, start=None, tape=None) -> None:
         """One physics step under the DecAP law: torque kernel into ``control.joint_f``, then the solver.
 
         ``held`` is the state the (held) DecAP torque is computed from (``state_in`` when ``None``), ``start`` the
-        rollout's start state, for ``cfg.position_lead`` (``held`` when ``None``: no lead).
+        rollout's start state, for ``cfg.position_lead`` (``held`` when ``None``: no lead); ``tape`` the tape recording
+        the step (see the wrench restore below).
         """
         if collide:
             self._collide(state_in, contacts)
@@ -739,6 +1066,20 @@ class DiffRollout:
             device=self.device,
         )
         self.solver.step(state_in, state_out, control, contacts, self.cfg.dt)
+        if tape is not None:
+            # The step's eval_rigid_tau reads the external wrench (contact forces) from state_out.body_f_ext and
+            # stores its solve-frame form over it. The backward pass replays that kernel with the stored value, so
+            # its adjoint of the lever arm (x × force) took -force: pose gradients through contact were wrong
+            # (start angles 10-60 % off their finite differences, with a constant external force even of the
+            # opposite sign). Before the step's adjoint runs, put the public wrench back.
+            out = state_out
+
+            def restore():
+                wp.launch(public_body_force_kernel, dim=self.model.body_count,
+                          inputs=[out.body_q_com, out.body_solve_origin], outputs=[out.body_f_ext],
+                          device=self.device)
+
+            tape.record_func(backward=restore, arrays=[])
 
     def _set_inputs(self, joint_q, joint_qd, q_ref, tau_policy, weights, kp, kd, tau_offset, height_ref) -> None:
         """Validate the call's inputs and copy them into the rollout's buffers."""
@@ -760,9 +1101,12 @@ class DiffRollout:
         }
         for name, (value, size) in values.items():
             array = _as_numpy(value, name)
-            if array.ndim > 1 or array.size not in (1, size):
-                raise ValueError(f"{name} must be a scalar or have shape ({size},), got shape {array.shape}")
-            self._params[name].assign(np.broadcast_to(array.reshape(-1), (size,)).astype(np.float32))
+            if array.shape not in ((), (1,), (size,), (W, size)):
+                raise ValueError(f"{name} must be a scalar or have shape ({size},) (shared) or ({W}, {size}) (per "
+                                 f"world), got shape {array.shape}")
+            self._param_shapes[name] = array.shape
+            per_world = array if array.shape == (W, size) else np.broadcast_to(array.reshape(-1), (size,))
+            self._params[name].assign(np.ascontiguousarray(np.broadcast_to(per_world, (W, size)), np.float32))
         if height_ref is None:
             height = q0[:, 2]  # the free joint's z coordinate: base height [m]
         else:
@@ -967,19 +1311,43 @@ def random_direction_check(
     scenario: dict[str, np.ndarray],
     weights: float | Sequence[float] = 0.5,
     wrt: Sequence[str] = PARAMETERS + INPUTS + CONTACT_PARAMETERS,
-    rel_eps: float = 1e-2,
+    rel_eps: float = 3e-2,
     seed: int = 0,
+    threshold: float = 0.05,
+    levels: int = 4,
 ) -> dict:
-    """Tape gradients against central differences along a seeded random unit direction per parameter.
+    """Tape gradients against finite differences along a seeded random unit direction per parameter.
 
-    Along ``u``: ``g·u`` against ``(L(p + eps·u) - L(p - eps·u)) / (2 eps)``. The start state is perturbed in its
-    joint angles (``joint_q``; the base pose and quaternion stay) and in all its velocities (``joint_qd``). Steps:
-    ``eps = rel_eps * max(max|p|, 1)`` in the parameter's unit, except ``joint_q`` (``rel_eps * 0.1`` rad: a
-    larger start offset moves the contact events) and the contact figures (``rel_eps * p``).
+    Along ``u`` the tape's ``g·u`` is compared with a reference whose own error is known to be small against
+    ``threshold``:
+
+    1. **Central differences** ``(L(p + e·u) - L(p - e·u)) / (2 e)`` on a ladder ``e = e0 / 2^k``, k < ``levels``.
+       Their error has two parts: float32 round-off of the forward, which chaos through contact turns into noise
+       of the loss of standard deviation ``noise`` (the scatter about a line of the loss at 9 weights 1e-6 apart,
+       relative), so ``2 * noise / (sqrt(2) e)`` at 2 sigma; and truncation (curvature, contact
+       events inside the step), estimated from two neighbouring rungs as ``|fd(e) - fd(e/2)| / 3``. The rung pair
+       with the smallest sum gives the reference ``fd(e/2)``; it is *usable* when that sum is at most a quarter
+       of ``threshold`` relative to it. A ladder whose rungs differ by more than the noise allows shows a loss
+       that is rough along ``u`` (kinks or jumps below ``e0``).
+    2. Else **the integral of the tape**: by the fundamental theorem of calculus
+       ``L(p + t·u) - L(p - t·u) = ∫_{-t}^{t} g(p + s·u)·u ds`` for any continuous piecewise smooth loss, so the tape
+       evaluated at 9 points of the segment (composite Simpson; its error estimated against the 5-point rule) must
+       integrate to the loss change, which at ``t = e0`` lies far above the noise. This checks the tape where the
+       loss is too curved for a difference quotient at one point, without a smaller step; jumps of the loss (which
+       the ladder's scatter may show) escape it.
+
+    A parameter passes when its error against the reference is at most ``threshold`` and the reference's own
+    uncertainty at most half of it; ``marginal`` marks a pass whose error plus uncertainty exceeds ``threshold``.
+
+    ``e0 = rel_eps * max(max|p|, 1)`` in the parameter's unit, except ``joint_q`` (``rel_eps * 0.1`` rad; only the
+    joint angles move, the base pose and quaternion stay) and the contact figures (``rel_eps * p``).
 
     Returns:
-        A JSON-ready dict: ``loss``, per parameter ``tape_along`` / ``fd_along`` / ``eps`` / ``rel_error``, and
-        ``max_rel_error``.
+        A JSON-ready dict: ``loss``, ``noise`` (loss round-off, 1 sigma), per parameter ``tape_along``,
+        ``fd_along`` (the best rung), ``fd_uncertainty`` (relative, of that rung), ``fd_usable``, ``fd_ladder``
+        (``[e, fd]`` per rung), ``eps``, ``reference`` (``fd`` or ``integral``), ``rel_error`` (against the
+        reference), ``reference_uncertainty`` (relative), ``passed``, ``marginal``, and with
+        ``reference == "integral"`` an ``integral`` entry; then ``max_rel_error`` and ``passed``.
     """
     spec = rollout.spec
     weight = np.broadcast_to(np.asarray(weights, dtype=np.float64).reshape(-1), (rollout.group_count,)).copy()
@@ -994,29 +1362,35 @@ def random_direction_check(
                                np.float64),
         "contact_ke": rollout.cfg.contact_ke, "contact_kf": rollout.cfg.contact_kf,
     }
+    inputs = dict(base_inputs, tau_policy=point["tau_policy"], joint_qd=point["joint_qd"])
 
-    def loss_at(name: str, value) -> float:
-        inputs = dict(base_inputs, tau_policy=point["tau_policy"], joint_qd=point["joint_qd"])
-        params = dict(prior)
-        w = weight
+    def evaluate(name: str, value, taped: bool = False):
+        """The loss (and with ``taped`` the tape's gradient w.r.t. ``name``) at ``name = value``."""
+        call_inputs, params, w = dict(inputs), dict(prior), weight
         if name == "weight":
             w = value
         elif name in prior:
             params[name] = value
         elif name in INPUTS:
-            inputs[name] = value
-        else:
+            call_inputs[name] = value
+        if name in CONTACT_PARAMETERS:
             rollout.set_figures(**{name: float(value)})
-            try:
-                return rollout.loss(weights=w, **inputs, **params)
-            finally:
+        try:
+            if taped:
+                return rollout.loss_and_grad(weights=w, wrt=(name,), **call_inputs, **params)
+            return rollout.loss(weights=w, **call_inputs, **params)
+        finally:
+            if name in CONTACT_PARAMETERS:
                 rollout.set_figures(**{name: float(point[name])})
-        return rollout.loss(weights=w, **inputs, **params)
 
-    inputs = dict(base_inputs, tau_policy=point["tau_policy"], joint_qd=point["joint_qd"])
     loss, grads = rollout.loss_and_grad(weights=weight, wrt=tuple(wrt), **inputs, **prior)
+    # Round-off noise of the loss: the scatter about a line of the loss at weights 1e-6 apart (relative), where the
+    # loss is linear in the weight; what varies is the float32 rounding of the whole trajectory.
+    steps = np.arange(-4, 5, dtype=np.float64)
+    probes = np.array([evaluate("weight", weight * (1.0 + 1e-6 * k)) for k in steps])
+    noise = float(np.std(probes - np.polyval(np.polyfit(steps, probes, 1), steps), ddof=2) * math.sqrt(9 / 7))
     rng = np.random.default_rng(seed)
-    report: dict = {"loss": loss, "params": {}}
+    report: dict = {"loss": loss, "noise": noise, "params": {}}
     for name in wrt:
         value = np.asarray(point[name], dtype=np.float64)
         direction = rng.standard_normal(value.shape)
@@ -1030,11 +1404,61 @@ def random_direction_check(
         else:
             eps = rel_eps * max(float(np.abs(value).max()), 1.0)
         along = float(np.sum(np.asarray(grads[name]) * direction))
-        fd = (loss_at(name, value + eps * direction) - loss_at(name, value - eps * direction)) / (2.0 * eps)
-        report["params"][name] = {"tape_along": along, "fd_along": fd, "eps": eps,
-                                  "rel_error": _relative_error(np.array([along]), np.array([fd]))}
+        ends = {}
+        ladder = []
+        for k in range(levels):
+            e = eps / 2**k
+            plus, minus = evaluate(name, value + e * direction), evaluate(name, value - e * direction)
+            ends[k] = (plus, minus)
+            ladder.append([e, (plus - minus) / (2.0 * e)])
+        best = None
+        for k in range(levels - 1):
+            (_, coarse), (fine_e, fine) = ladder[k], ladder[k + 1]
+            error = abs(coarse - fine) / 3.0 + 2.0 * noise / (math.sqrt(2.0) * fine_e)
+            if best is None or error < best[0]:
+                best = (error, fine)
+        fd_error, fd = best
+        fd_uncertainty = fd_error / max(abs(fd), 1e-300)
+        entry = {"tape_along": along, "fd_along": fd, "eps": eps, "fd_ladder": ladder,
+                 "fd_uncertainty": fd_uncertainty, "fd_usable": fd_uncertainty <= threshold / 4.0}
+        if entry["fd_usable"]:
+            entry.update(reference="fd", rel_error=_relative_error(np.array([along]), np.array([fd])),
+                         reference_uncertainty=fd_uncertainty)
+        else:
+            entry["reference"] = "integral"
+            def tape_at(s: float, name=name, value=value, direction=direction) -> float:
+                return float(np.sum(np.asarray(evaluate(name, value + s * direction, taped=True)[1][name]) * direction))
+
+            entry["integral"] = _tape_integral(tape_at, eps, along, ends[0], noise)
+            entry["rel_error"] = entry["integral"]["rel_error"]
+            entry["reference_uncertainty"] = entry["integral"]["uncertainty"]
+        # A pass needs a reference that can tell the threshold apart (its own uncertainty at most half of it).
+        entry["passed"] = bool(entry["rel_error"] <= threshold and entry["reference_uncertainty"] <= threshold / 2.0)
+        entry["marginal"] = bool(entry["rel_error"] + entry["reference_uncertainty"] > threshold)
+        report["params"][name] = entry
     report["max_rel_error"] = max(entry["rel_error"] for entry in report["params"].values())
+    report["passed"] = all(entry["passed"] for entry in report["params"].values())
     return report
+
+
+def _tape_integral(tape_along, t: float, at_zero: float, ends: tuple[float, float], noise: float) -> dict:
+    """``∫_{-t}^{t} tape_along(s) ds`` by composite Simpson on 9 points against ``L(t) - L(-t)`` (``ends``).
+
+    ``at_zero`` is the tape at s = 0 (already known). The quadrature's error is estimated as ``|S9 - S5| / 15``, the
+    loss change's as ``2 sqrt(2) noise``.
+    """
+    s = np.linspace(-t, t, 9)
+    values = np.array([at_zero if abs(x) < 1e-300 else tape_along(float(x)) for x in s])
+
+    def simpson(points: np.ndarray, h: float) -> float:
+        return float(h / 3.0 * (points[0] + points[-1] + 4.0 * points[1:-1:2].sum() + 2.0 * points[2:-1:2].sum()))
+
+    fine, coarse = simpson(values, t / 4.0), simpson(values[::2], t / 2.0)
+    change = ends[0] - ends[1]
+    uncertainty = (abs(fine - coarse) / 15.0 + 2.0 * math.sqrt(2.0) * noise) / max(abs(change), 1e-300)
+    return {"t": t, "nodes": s.tolist(), "tape_along_nodes": values.tolist(), "tape_integral": fine,
+            "tape_integral_5": coarse, "loss_change": change, "uncertainty": uncertainty,
+            "rel_error": abs(fine - change) / max(abs(change), 1e-300)}
 
 
 def _relative_error(tape: np.ndarray, fd: np.ndarray) -> float:
@@ -1138,7 +1562,8 @@ def main(argv: list[str] | None = None) -> int:
                         "(e.g. hip,thigh,calf); default: one scalar weight")
     parser.add_argument("--weight", type=float, default=0.5, help="prior weight at which to differentiate")
     parser.add_argument("--wrt", default=",".join(PARAMETERS), help=f"parameters to check, from {PARAMETERS}")
-    parser.add_argument("--rel-eps", type=float, default=1e-2, help="relative finite-difference step")
+    parser.add_argument("--rel-eps", type=float, default=None, help="relative finite-difference step (default 1e-2; "
+                        "with --random-directions the largest rung of the ladder, default 3e-2)")
     parser.add_argument("--settle", type=float, default=0.5, help="settling time before the rollout [s]")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threshold", type=float, default=0.05, help="largest acceptable relative error")
@@ -1148,6 +1573,9 @@ def main(argv: list[str] | None = None) -> int:
                         "scenario and horizon (--scenarios, --horizons), instead of the prior's along its gradient")
     parser.add_argument("--scenarios", default="stand,drop", help=f"with --random-directions: from {list(SCENARIOS)}")
     parser.add_argument("--horizons", default="0.05,0.1,0.2", help="with --random-directions: horizons [s]")
+    parser.add_argument("--twin", default="calibrated", choices=("calibrated", "default"),
+                        help="with --random-directions: the robot config's calibrated twin (train.learnable.twin, "
+                        "stepped as the schedule updater steps it) or DiffCfg's defaults")
     args = parser.parse_args(argv)
     if not args.check:
         parser.error("nothing to do: pass --check")
@@ -1164,7 +1592,8 @@ def main(argv: list[str] | None = None) -> int:
     rollout = DiffRollout(spec, cfg, joint_group=groups)
     build_s = time.perf_counter() - build_start
     scenario = standing_scenario(rollout, seed=args.seed, settle_seconds=args.settle)
-    report = gradient_check(rollout, scenario, weights=args.weight, wrt=wrt, rel_eps=args.rel_eps)
+    report = gradient_check(rollout, scenario, weights=args.weight, wrt=wrt,
+                            rel_eps=1e-2 if args.rel_eps is None else args.rel_eps)
     report = {
         "robot": spec.name,
         "device": str(rollout.device),
@@ -1199,23 +1628,41 @@ def _random_direction_main(args) -> int:
     unknown = [name for name in args.scenarios.split(",") if name not in SCENARIOS]
     if unknown:
         raise SystemExit(f"unknown scenarios {unknown}; valid: {', '.join(SCENARIOS)}")
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(message)s")
     wrt = PARAMETERS + INPUTS + CONTACT_PARAMETERS
-    runs = []
+    rel_eps = 3e-2 if args.rel_eps is None else args.rel_eps
+    runs, table = [], []
     for horizon in (float(h) for h in args.horizons.split(",")):
-        cfg = DiffCfg(device=args.device, world_count=args.worlds, steps=int(round(horizon / args.dt)), dt=args.dt,
-                      solver=args.solver, collide_every=args.collide_every)
+        if args.twin == "calibrated":
+            from decap_diff.sim.sysid import calibrated_twin_cfg
+
+            cfg = calibrated_twin_cfg(spec.name, horizon, world_count=args.worlds, dt=args.dt, device=args.device)
+            cfg = dataclasses.replace(cfg, collide_every=args.collide_every)
+        else:
+            cfg = DiffCfg(device=args.device, world_count=args.worlds, steps=int(round(horizon / args.dt)),
+                          dt=args.dt, solver=args.solver, collide_every=args.collide_every)
         rollout = DiffRollout(spec, cfg)
         for name in args.scenarios.split(","):
             scenario = SCENARIOS[name](rollout, seed=args.seed, settle_seconds=args.settle)
             start = time.perf_counter()
-            check = random_direction_check(rollout, scenario, weights=args.weight, wrt=wrt, rel_eps=args.rel_eps,
-                                           seed=args.seed)
+            check = random_direction_check(rollout, scenario, weights=args.weight, wrt=wrt, rel_eps=rel_eps,
+                                           seed=args.seed, threshold=args.threshold)
             runs.append({"scenario": name, "horizon_s": horizon, "wall_s": time.perf_counter() - start, **check})
-            log.info("%s %.2f s: %s", name, horizon,
-                     {k: round(v["rel_error"], 4) for k, v in check["params"].items()})
-    report = {"robot": spec.name, "worlds": args.worlds, "dt": args.dt, "weight": args.weight,
-              "rel_eps": args.rel_eps, "threshold": args.threshold,
-              "passed": all(run["max_rel_error"] <= args.threshold for run in runs), "runs": runs}
+            for parameter, entry in check["params"].items():
+                reference = entry["integral"]["loss_change"] / (2 * entry["integral"]["t"]) if (
+                    entry["reference"] == "integral") else entry["fd_along"]
+                table.append({"parameter": parameter, "scenario": name, "horizon_s": horizon,
+                              "tape": entry["tape_along"], "fd": entry["fd_along"],
+                              "fd_uncertainty": entry["fd_uncertainty"], "reference": entry["reference"],
+                              "reference_value": reference, "rel_error": entry["rel_error"],
+                              "reference_uncertainty": entry["reference_uncertainty"], "passed": entry["passed"],
+                              "marginal": entry["marginal"]})
+                log.info("%-5s %.2f s %-11s tape %+.4e fd %+.4e (±%.1f %%) %-8s error %.2f %% %s", name, horizon,
+                         parameter, entry["tape_along"], entry["fd_along"], 100 * entry["fd_uncertainty"],
+                         entry["reference"], 100 * entry["rel_error"], "ok" if entry["passed"] else "FAIL")
+    report = {"robot": spec.name, "twin": args.twin, "config": asdict(rollout.cfg), "worlds": args.worlds,
+              "dt": args.dt, "weight": args.weight, "rel_eps": rel_eps, "threshold": args.threshold,
+              "passed": all(run["passed"] for run in runs), "table": table, "runs": runs}
     text = json.dumps(report, indent=2)
     print(text)
     if args.json:

@@ -116,10 +116,11 @@ class TrainingSimRollout:
         self._qd_index = wp.array(np.arange(W)[:, None] * dof + FREE_DOFS + np.arange(J), dtype=int, device=self.device)
         self._groups = wp.zeros(J, dtype=int, device=self.device)
         self._limit = wp.array([j.effort for j in spec.actuated_joints], dtype=float, device=self.device)
-        self._kp = wp.array(spec.per_joint(spec.prior_kp), dtype=float, device=self.device)
-        self._kd = wp.array(spec.per_joint(spec.prior_kd), dtype=float, device=self.device)
-        self._offset = wp.zeros(J, dtype=float, device=self.device)
-        self._weight = wp.zeros(1, dtype=float, device=self.device)
+        # the twin's kernel takes the prior's figures per world
+        self._kp = wp.array(np.tile(spec.per_joint(spec.prior_kp), (W, 1)), dtype=float, device=self.device)
+        self._kd = wp.array(np.tile(spec.per_joint(spec.prior_kd), (W, 1)), dtype=float, device=self.device)
+        self._offset = wp.zeros((W, J), dtype=float, device=self.device)
+        self._weight = wp.zeros((W, 1), dtype=float, device=self.device)
 
     @property
     def world_count(self) -> int:
@@ -339,6 +340,37 @@ def training_step_figures(sim: SimCfg, twin_dt: float) -> dict[str, float]:
     """
     hold = int(round(sim.dt / twin_dt))
     return {"torque_hold": hold, "loss_every": hold, "position_lead": 0.5 * sim.dt, "min_armature": sim.min_armature}
+
+
+def twin_settings(twin, sim: SimCfg, dt: float) -> dict:
+    """The ``DiffCfg`` settings of a twin (a ``TwinCfg``) for a training simulator ``sim``, at twin step ``dt``.
+
+    Its fitted figures, the settings that follow from the training step (:func:`training_step_figures`, when
+    ``twin.match_training_step``; else the armature floor alone) and the physics steps per policy step.
+    """
+    figures = dataclasses.asdict(twin)
+    step = training_step_figures(sim, dt) if figures.pop("match_training_step") else {
+        "min_armature": sim.min_armature}
+    return {**figures, **step, "control_substeps": max(1, int(round(sim.control_dt / dt)))}
+
+
+def robot_twin(robot: str):
+    """``(twin, sim)``: the robot config's calibrated ``train.learnable.twin`` (a ``TwinCfg``) and its ``sim``."""
+    cfg = _compose([f"robot={robot}"])
+    return cfg.train.learnable.twin, cfg.sim
+
+
+def calibrated_twin_cfg(robot: str, horizon_s: float, *, world_count: int = 2, dt: float = 0.0005,
+                        device: str = "cpu"):
+    """The ``DiffCfg`` the learnable schedule's updater builds for ``robot`` (its config's ``train.learnable.twin``
+    and ``sim``), over ``horizon_s`` [s] rounded to whole training steps."""
+    from decap_diff.sim.diff import DiffCfg
+
+    twin, sim = robot_twin(robot)
+    settings = twin_settings(twin, sim, dt)
+    every = settings.get("loss_every", 1)
+    steps = max(1, int(round(horizon_s / dt / every))) * every
+    return DiffCfg(device=device, world_count=world_count, dt=dt, steps=steps, **settings)
 
 
 def _compose(overrides: Sequence[str]):
