@@ -11,7 +11,8 @@ The twin takes the training simulator's armature floor (``sim.min_armature``), h
 step and reads its figures from ``train.learnable.twin`` (fitted by ``python -m decap_diff.sim.sysid``).
 The reference follows each world's episode step over the horizon, and with ``train.learnable.closed_loop`` (the
 default) the actor acts at every policy step on the twin's observation (its torque an input of the tape: dL/dw
-includes the policy's reaction, not its derivative w.r.t. the state); otherwise its current action is held.
+includes the policy's reaction, not its derivative w.r.t. the state), built from device tensors of the twin's state
+without a host round trip; otherwise its current action is held.
 """
 
 from __future__ import annotations
@@ -95,20 +96,23 @@ class ScheduleUpdater:
         if unsupported:
             raise ValueError(f"closed-loop learnable updates observe {list(TWIN_OBS)}; the policy also observes "
                              f"{unsupported} (set train.learnable.closed_loop=false)")
-        default_pose = torch.as_tensor(env.spec.per_joint(env.spec.default_joint_pos), dtype=torch.float32)
-        last = {"action": action.detach().cpu().float()}
+        device = env.torch_device
+        default_pose = torch.as_tensor(env.spec.per_joint(env.spec.default_joint_pos), dtype=torch.float32,
+                                       device=device)
+        last = {"action": action.detach().float()}
+        commands = commands.to(device).float()
 
-        def policy(segment: int, joint_q: np.ndarray, joint_qd: np.ndarray) -> np.ndarray:
-            q = torch.as_tensor(joint_q, dtype=torch.float32)
-            terms = {"projected_gravity": projected_gravity(q[:, 3:7]), "commands": commands.cpu().float(),
-                     "joint_pos_rel": q[:, FREE_COORDS:] - default_pose,
-                     "joint_vel": torch.as_tensor(joint_qd[:, FREE_DOFS:], dtype=torch.float32),
+        def policy(segment: int, joint_q: torch.Tensor, joint_qd: torch.Tensor) -> torch.Tensor:
+            # The twin's state as device tensors: the observation and the actor stay on the device, no host sync.
+            q, qd = joint_q.to(device), joint_qd.to(device)
+            terms = {"projected_gravity": projected_gravity(q[:, 3:7]), "commands": commands,
+                     "joint_pos_rel": q[:, FREE_COORDS:] - default_pose, "joint_vel": qd[:, FREE_DOFS:],
                      "last_action": last["action"]}
-            obs = build_observation(layout, terms, clip=env.cfg.obs_clip).to(env.torch_device)
+            obs = build_observation(layout, terms, clip=env.cfg.obs_clip)
             with torch.inference_mode():
                 action = actor(TensorDict({"policy": obs}, batch_size=[obs.shape[0]]))
-            last["action"] = action.detach().cpu().float()
-            return self._torque(action).cpu().numpy()
+            last["action"] = action.detach().float()
+            return self._torque(action)
 
         return policy
 

@@ -263,3 +263,29 @@ def test_closed_loop_policy_gradient_reaches_the_actor(rollout, scenario):
     assert float(loss.detach()) == pytest.approx(open_loop(1.0), rel=1e-6)
     finite = (open_loop(1.0 + eps) - open_loop(1.0 - eps)) / (2 * eps)
     assert float(theta.grad) == pytest.approx(finite, rel=0.05)
+
+
+def test_closed_loop_reads_device_tensors_and_equals_its_open_loop_replay(rollout, scenario):
+    """The closed-loop policy gets torch copies of the twin's state on the rollout's device (no host round trip),
+    and the rollout with the torques it produced equals, bit for bit, the open-loop rollout of that sequence."""
+    import torch
+
+    s = scenario
+    seen = []
+
+    def policy(segment, joint_q, joint_qd):
+        seen.append((type(joint_q), joint_q.dtype, str(joint_q.device), tuple(joint_qd.shape)))
+        joint_q[:] = 0.0  # a copy: the twin's state must not change
+        return 0.5 * joint_qd[:, 6:] - 0.1 * segment
+
+    loss, grads = rollout.loss_and_grad(s["joint_q"], s["joint_qd"], s["q_ref"], None, WEIGHT,
+                                        wrt=("weight", "tau_policy"), policy=policy)
+    assert seen == [(torch.Tensor, torch.float32, "cpu", (2, 18))] * (rollout.cfg.segment_count - 1)
+    torques = rollout.policy_torques()
+    replay, replay_grads = rollout.loss_and_grad(s["joint_q"], s["joint_qd"], s["q_ref"], torques, WEIGHT,
+                                                 wrt=("weight", "tau_policy"))
+    assert replay == loss
+    np.testing.assert_array_equal(replay_grads["weight"], grads["weight"])
+    np.testing.assert_array_equal(replay_grads["tau_policy"], grads["tau_policy"])
+    with pytest.raises(ValueError, match="shape"):
+        rollout.loss(s["joint_q"], s["joint_qd"], s["q_ref"], None, WEIGHT, policy=lambda k, q, qd: q)

@@ -511,6 +511,7 @@ class DiffRollout:
         self._loss = wp.zeros(1, dtype=float, device=self.device, requires_grad=True)
         self._world_loss = wp.zeros(cfg.world_count, dtype=float, device=self.device, requires_grad=True)
         self._views: list | None = None
+        self._torch_views: dict | None = None
         self._tape = wp.Tape()
         self.last_timing: dict[str, float] = {}
         log.info("differentiable rollout: %d worlds of %s, %d steps of %g s on %s", cfg.world_count, spec.name,
@@ -605,8 +606,9 @@ class DiffRollout:
             wrt: Parameters to return gradients for, from :data:`PARAMETERS`, :data:`INPUTS` and
                 :data:`CONTACT_PARAMETERS`.
             policy: Closed loop: ``policy(segment, joint_q, joint_qd) -> tau`` is called at the start of every
-                policy step after the first with the twin's state, shapes (W, 7 + J) and (W, 6 + J), and returns
-                that step's policy torque [N·m], shape (W, J), which replaces ``tau_policy[segment]``. The torque is
+                policy step after the first with the twin's state, float32 torch tensors on the rollout's device of
+                shapes (W, 7 + J) and (W, 6 + J) (copies: no host round trip), and returns that step's policy torque
+                [N·m], shape (W, J) (a torch tensor, or NumPy), which replaces ``tau_policy[segment]``. The torque is
                 an input of the tape (its gradient is returned under ``tau_policy``), not a function of the state:
                 dL/dtau chains into the policy's parameters through :func:`rollout_loss`'s bridge, not into the
                 state. ``None`` keeps ``tau_policy`` as given (open loop).
@@ -1026,16 +1028,28 @@ class DiffRollout:
         return sample
 
     def _apply_policy(self, policy, segment: int, state) -> None:
-        """Write ``policy(segment, joint_q, joint_qd)`` [N·m] into the policy torque of ``segment``."""
+        """Write ``policy(segment, joint_q, joint_qd)`` [N·m] into the policy torque of ``segment``.
+
+        Without a host round trip: the policy reads torch copies of the twin's state on its device, and its torque
+        is copied into the torque sequence there, on Warp's stream (so both stay ordered with the rollout's kernels).
+        """
+        import torch
+
         W, J = self.world_count, self.dof_count
-        tau = _as_numpy(policy(segment, state.joint_q.numpy().reshape(W, -1).astype(np.float64),
-                               state.joint_qd.numpy().reshape(W, -1).astype(np.float64)), "policy torque")
-        if tau.shape != (W, J):
-            raise ValueError(f"the policy must return torques of shape ({W}, {J}), got {tau.shape}")
-        # Earlier policy steps' entries are left as they were, so the recorded kernels replay with their inputs.
-        sequence = self._tau_policy.numpy()
-        sequence[segment] = tau
-        self._tau_policy.assign(sequence)
+        if self._torch_views is None:
+            self._torch_views = {"tau_policy": wp.to_torch(self._tau_policy, requires_grad=False)}
+        sequence = self._torch_views["tau_policy"]
+        stream = wp.stream_to_torch(self.device) if self.device.is_cuda else None
+        with torch.cuda.stream(stream) if stream is not None else contextlib.nullcontext():
+            joint_q = wp.to_torch(state.joint_q, requires_grad=False).reshape(W, -1).clone()
+            joint_qd = wp.to_torch(state.joint_qd, requires_grad=False).reshape(W, -1).clone()
+            tau = policy(segment, joint_q, joint_qd)
+            if not isinstance(tau, torch.Tensor):
+                tau = torch.as_tensor(_as_numpy(tau, "policy torque"))
+            if tuple(tau.shape) != (W, J):
+                raise ValueError(f"the policy must return torques of shape ({W}, {J}), got {tuple(tau.shape)}")
+            # Earlier policy steps' entries stay as they were, so the recorded kernels replay with their inputs.
+            sequence[segment].copy_(tau.detach())
 
     def _collide(self, state, contacts) -> None:
         # Outside any tape: the contact set is piecewise constant, and a recorded collision pass would cost
@@ -1192,9 +1206,10 @@ def rollout_loss(rollout: DiffRollout, joint_q, joint_qd=None, q_ref=None, tau_p
         loss.backward()  # theta.grad = dL/dw * sigmoid'(theta)
 
     Closed loop: ``policy(segment, joint_q, joint_qd)`` returns a torch tensor (W, J) [N·m] for each policy step
-    after the first, computed from the twin's state (NumPy, float64) with autograd recording; the tape's dL/dtau of
-    each step then flows into it (``sum_s <dL/dtau_s, tau_s>`` with dL/dtau_s held constant), so the actor's
-    parameters receive the gradient of the loss through every torque it produced, the state treated as given.
+    after the first, computed from the twin's state (torch tensors on its device) with autograd recording; the
+    tape's dL/dtau of each step then flows into it (``sum_s <dL/dtau_s, tau_s>`` with dL/dtau_s held constant), so
+    the actor's parameters receive the gradient of the loss through every torque it produced, the state treated as
+    given.
 
     Args:
         rollout: The differentiable rollout.
@@ -1219,11 +1234,11 @@ def rollout_loss(rollout: DiffRollout, joint_q, joint_qd=None, q_ref=None, tau_p
     produced: dict[int, torch.Tensor] = {}  # the closed-loop policy's torques per policy step, with their graphs
     captured: dict[str, np.ndarray] = {}  # the tape's dL/dtau_policy, shape (S, W, J)
 
-    def plain_policy(segment: int, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    def plain_policy(segment: int, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
         with torch.enable_grad():  # autograd.Function.forward runs without recording; the policy's graph is needed
             tau = policy(segment, q, qd)
         produced[segment] = tau
-        return tau.detach().cpu().numpy()
+        return tau.detach()
 
     class _Loss(torch.autograd.Function):
         @staticmethod
