@@ -145,3 +145,26 @@ def test_rollout_refuses_unknown_names_and_restores_the_figures(rollout, start):
     assert rollout.loss(start["joint_q"], start["joint_qd"], start["q_ref"], None, 0.5) != before  # set for one call
     rollout.rollout(dict(start))
     assert rollout.loss(start["joint_q"], start["joint_qd"], start["q_ref"], None, 0.5) == before
+
+
+def test_torch_rollout_backpropagates_per_world_gradients(rollout, start):
+    import torch
+
+    from decap_diff.sim.diff import torch_rollout
+
+    spec = rollout.spec
+    kp = torch.as_tensor(spec.per_joint(spec.prior_kp))
+    scale = torch.tensor([[1.0], [0.8]], dtype=torch.float64, requires_grad=True)  # a per-world stiffness scale
+    ke = torch.tensor(1.5e4, dtype=torch.float64, requires_grad=True)  # one contact stiffness for both worlds
+    tau = torch.zeros(12, dtype=torch.float64, requires_grad=True)  # one torque for every world and policy step
+    params = dict(start, weight=0.5, kp=scale * kp, contact_ke=ke, tau_policy=tau)
+    loss = torch_rollout(rollout, params)
+    coefficients = torch.tensor([1.0, -2.0], dtype=torch.float64)
+    (loss @ coefficients).backward()
+    plain = dict(start, weight=0.5, kp=(scale * kp).detach().numpy(), contact_ke=1.5e4, tau_policy=np.zeros(12))
+    reference, grads = rollout.rollout(plain, wrt=("kp", "contact_ke", "tau_policy"))
+    np.testing.assert_allclose(loss.detach().numpy(), reference, rtol=0, atol=0)
+    c = coefficients.numpy()
+    np.testing.assert_allclose(scale.grad.numpy()[:, 0], c * (grads["kp"] @ kp.numpy()), rtol=1e-6)
+    assert float(ke.grad) == pytest.approx(float(c @ grads["contact_ke"]), rel=1e-6)
+    np.testing.assert_allclose(tau.grad.numpy(), np.einsum("w,swj->j", c, grads["tau_policy"]), rtol=1e-6)

@@ -749,12 +749,13 @@ class DiffRollout:
             forward = time.perf_counter() - start
             if trajectory:
                 recorded = self._trajectory()
-                values = loss_fn(recorded)
-                if not isinstance(values, torch.Tensor) or values.shape != (W,):
-                    raise ValueError(f"loss_fn must return a torch tensor of shape ({W},), got "
-                                     f"{getattr(values, 'shape', type(values))}")
-                fields = [recorded.joint_q, recorded.joint_qd, recorded.body_q, recorded.body_qd]
-                adjoints = torch.autograd.grad(values.sum(), fields, allow_unused=True)
+                with torch.enable_grad():  # also inside a torch.autograd.Function (torch_rollout)
+                    values = loss_fn(recorded)
+                    if not isinstance(values, torch.Tensor) or values.shape != (W,):
+                        raise ValueError(f"loss_fn must return a torch tensor of shape ({W},), got "
+                                         f"{getattr(values, 'shape', type(values))}")
+                    fields = [recorded.joint_q, recorded.joint_qd, recorded.body_q, recorded.body_qd]
+                    adjoints = torch.autograd.grad(values.sum(), fields, allow_unused=True)
                 seeds = {}
                 for k, state in enumerate(self.states):
                     for array, adjoint in zip((state.joint_q, state.joint_qd, state.body_q, state.body_qd), adjoints,
@@ -1284,6 +1285,53 @@ def rollout_loss(rollout: DiffRollout, joint_q, joint_qd=None, q_ref=None, tau_p
     surrogate = sum(torch.sum((tau_s - tau_s.detach()).double() * torch.as_tensor(
         captured["tau_policy"][s], dtype=torch.float64, device=tau_s.device)) for s, tau_s in produced.items())
     return loss + surrogate
+
+
+def torch_rollout(rollout: DiffRollout, params: dict, loss_fn=None, **kwargs):
+    """:meth:`DiffRollout.rollout` as a ``torch.autograd.Function``: the loss per world, a float64 tensor (W,), that
+    backpropagates into every tensor of ``params`` that requires grad.
+
+    Since world w's loss depends on world w's entries only, the gradient of ``sum_w c_w L_w`` w.r.t. a parameter is
+    the per-world gradient weighted by ``c_w`` along its world axis, summed down to the shape it was given in (a shared
+    value gets the sum over worlds). Example, a learned per-world stiffness scale through a torch loss::
+
+        scale = torch.ones(W, 1, requires_grad=True)
+        loss = torch_rollout(rollout, {"joint_q": q0, "kp": scale * kp}, foot_speed)
+        loss.mean().backward()  # scale.grad: (W, 1)
+
+    Args:
+        rollout: The differentiable rollout.
+        params: As :meth:`DiffRollout.rollout`'s; tensors that require grad are differentiated.
+        loss_fn: As :meth:`DiffRollout.rollout`'s.
+        **kwargs: ``loss_inputs``, ``policy`` (open-loop gradients only: the policy's own parameters get none).
+    """
+    import torch
+
+    names = [name for name, value in params.items() if isinstance(value, torch.Tensor) and value.requires_grad]
+    fixed = {name: value for name, value in params.items() if name not in names}
+
+    class _Rollout(torch.autograd.Function):
+        @staticmethod
+        def forward(ctx, *values):
+            call = dict(fixed, **{name: value.detach().cpu().numpy() for name, value in zip(names, values,
+                                                                                             strict=True)})
+            loss, grads = rollout.rollout(call, loss_fn, wrt=tuple(names), **kwargs)
+            ctx.grads = [torch.as_tensor(grads[name], dtype=value.dtype, device=value.device)
+                         for name, value in zip(names, values, strict=True)]
+            ctx.shapes = [value.shape for value in values]
+            return torch.as_tensor(loss, dtype=torch.float64)
+
+        @staticmethod
+        def backward(ctx, grad_output):
+            out = []
+            for name, grad, shape in zip(names, ctx.grads, ctx.shapes, strict=True):
+                axis = 1 if name in ("tau_policy", "q_ref") else 0
+                weight = grad_output.to(grad).reshape([-1 if i == axis else 1 for i in range(grad.dim())])
+                weighted = grad * weight
+                out.append(weighted.sum().reshape(shape) if len(shape) == 0 else weighted.sum_to_size(shape))
+            return tuple(out)
+
+    return _Rollout.apply(*(params[name] for name in names))
 
 
 def standing_scenario(rollout: DiffRollout, seed: int = 0, settle_seconds: float = 0.5,
