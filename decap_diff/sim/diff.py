@@ -748,22 +748,23 @@ class DiffRollout:
             self._forward(tape, policy, sample=sample)
             forward = time.perf_counter() - start
             if trajectory:
-                recorded = self._trajectory()
-                with torch.enable_grad():  # also inside a torch.autograd.Function (torch_rollout)
+                # torch on Warp's stream (ordered with the rollout), with autograd also inside torch_rollout
+                with self._torch_stream(), torch.enable_grad():
+                    recorded = self._trajectory()
                     values = loss_fn(recorded)
                     if not isinstance(values, torch.Tensor) or values.shape != (W,):
                         raise ValueError(f"loss_fn must return a torch tensor of shape ({W},), got "
                                          f"{getattr(values, 'shape', type(values))}")
                     fields = [recorded.joint_q, recorded.joint_qd, recorded.body_q, recorded.body_qd]
                     adjoints = torch.autograd.grad(values.sum(), fields, allow_unused=True)
-                seeds = {}
-                for k, state in enumerate(self.states):
-                    for array, adjoint in zip((state.joint_q, state.joint_qd, state.body_q, state.body_qd), adjoints,
-                                              strict=True):
-                        if adjoint is not None:
-                            seeds[array] = wp.from_torch(adjoint[k].reshape(array.shape[0], -1).squeeze(-1)
-                                                         .contiguous().float(), dtype=array.dtype)
-                loss = values.detach().double().cpu().numpy()
+                    seeds = {}
+                    for k, state in enumerate(self.states):
+                        for array, adjoint in zip((state.joint_q, state.joint_qd, state.body_q, state.body_qd),
+                                                  adjoints, strict=True):
+                            if adjoint is not None:
+                                seeds[array] = wp.from_torch(adjoint[k].reshape(array.shape[0], -1).squeeze(-1)
+                                                             .contiguous().float(), dtype=array.dtype)
+                    loss = values.detach().double().cpu().numpy()
                 tape.backward(grads=seeds)
             else:
                 loss = world_loss.numpy().astype(np.float64)
@@ -1040,8 +1041,7 @@ class DiffRollout:
         if self._torch_views is None:
             self._torch_views = {"tau_policy": wp.to_torch(self._tau_policy, requires_grad=False)}
         sequence = self._torch_views["tau_policy"]
-        stream = wp.stream_to_torch(self.device) if self.device.is_cuda else None
-        with torch.cuda.stream(stream) if stream is not None else contextlib.nullcontext():
+        with self._torch_stream():
             joint_q = wp.to_torch(state.joint_q, requires_grad=False).reshape(W, -1).clone()
             joint_qd = wp.to_torch(state.joint_qd, requires_grad=False).reshape(W, -1).clone()
             tau = policy(segment, joint_q, joint_qd)
@@ -1051,6 +1051,14 @@ class DiffRollout:
                 raise ValueError(f"the policy must return torques of shape ({W}, {J}), got {tuple(tau.shape)}")
             # Earlier policy steps' entries stay as they were, so the recorded kernels replay with their inputs.
             sequence[segment].copy_(tau.detach())
+
+    def _torch_stream(self):
+        """A context in which torch works on Warp's stream of the rollout's device (nothing to do on the CPU)."""
+        import torch
+
+        if not self.device.is_cuda:
+            return contextlib.nullcontext()
+        return torch.cuda.stream(wp.stream_to_torch(self.device))
 
     def _collide(self, state, contacts) -> None:
         # Outside any tape: the contact set is piecewise constant, and a recorded collision pass would cost
