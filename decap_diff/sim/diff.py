@@ -1404,11 +1404,12 @@ def random_direction_check(
        ``L(p + t·u) - L(p - t·u) = ∫_{-t}^{t} g(p + s·u)·u ds`` for any continuous piecewise smooth loss, so the tape
        evaluated at 9 points of the segment (composite Simpson; its error estimated against the 5-point rule) must
        integrate to the loss change, which at ``t = e0`` lies far above the noise. This checks the tape where the
-       loss is too curved for a difference quotient at one point, without a smaller step; jumps of the loss (which
-       the ladder's scatter may show) escape it.
+       loss is too curved for a difference quotient at one point, without a smaller step. Jumps of the loss escape
+       the integral; the scatter of the loss's increments about the tape's over the 9 points measures them and
+       enters its uncertainty.
 
-    A parameter passes when its error against the reference is at most ``threshold`` and the reference's own
-    uncertainty at most half of it; ``marginal`` marks a pass whose error plus uncertainty exceeds ``threshold``.
+    A parameter passes when its error against the reference plus the reference's own uncertainty is at most
+    ``threshold``: a reference too rough to tell the threshold apart fails the check, and says so.
 
     ``e0 = rel_eps * max(max|p|, 1)`` in the parameter's unit, except ``joint_q`` (``rel_eps * 0.1`` rad; only the
     joint angles move, the base pose and quaternion stay) and the contact figures (``rel_eps * p``).
@@ -1417,7 +1418,7 @@ def random_direction_check(
         A JSON-ready dict: ``loss``, ``noise`` (loss round-off, 1 sigma), per parameter ``tape_along``,
         ``fd_along`` (the best rung), ``fd_uncertainty`` (relative, of that rung), ``fd_usable``, ``fd_ladder``
         (``[e, fd]`` per rung), ``eps``, ``reference`` (``fd`` or ``integral``), ``rel_error`` (against the
-        reference), ``reference_uncertainty`` (relative), ``passed``, ``marginal``, and with
+        reference), ``reference_uncertainty`` (relative), ``passed``, and with
         ``reference == "integral"`` an ``integral`` entry; then ``max_rel_error`` and ``passed``.
     """
     spec = rollout.spec
@@ -1475,12 +1476,10 @@ def random_direction_check(
         else:
             eps = rel_eps * max(float(np.abs(value).max()), 1.0)
         along = float(np.sum(np.asarray(grads[name]) * direction))
-        ends = {}
         ladder = []
         for k in range(levels):
             e = eps / 2**k
             plus, minus = evaluate(name, value + e * direction), evaluate(name, value - e * direction)
-            ends[k] = (plus, minus)
             ladder.append([e, (plus - minus) / (2.0 * e)])
         best = None
         for k in range(levels - 1):
@@ -1497,39 +1496,47 @@ def random_direction_check(
                          reference_uncertainty=fd_uncertainty)
         else:
             entry["reference"] = "integral"
-            def tape_at(s: float, name=name, value=value, direction=direction) -> float:
-                return float(np.sum(np.asarray(evaluate(name, value + s * direction, taped=True)[1][name]) * direction))
+            def tape_at(s: float, name=name, value=value, direction=direction) -> tuple[float, float]:
+                node_loss, node_grads = evaluate(name, value + s * direction, taped=True)
+                return node_loss, float(np.sum(np.asarray(node_grads[name]) * direction))
 
-            entry["integral"] = _tape_integral(tape_at, eps, along, ends[0], noise)
+            entry["integral"] = _tape_integral(tape_at, eps, (loss, along), noise)
             entry["rel_error"] = entry["integral"]["rel_error"]
             entry["reference_uncertainty"] = entry["integral"]["uncertainty"]
-        # A pass needs a reference that can tell the threshold apart (its own uncertainty at most half of it).
-        entry["passed"] = bool(entry["rel_error"] <= threshold and entry["reference_uncertainty"] <= threshold / 2.0)
-        entry["marginal"] = bool(entry["rel_error"] + entry["reference_uncertainty"] > threshold)
+        # Within the threshold even at the edge of the reference's own uncertainty (2 sigma).
+        entry["passed"] = bool(entry["rel_error"] + entry["reference_uncertainty"] <= threshold)
         report["params"][name] = entry
     report["max_rel_error"] = max(entry["rel_error"] for entry in report["params"].values())
     report["passed"] = all(entry["passed"] for entry in report["params"].values())
     return report
 
 
-def _tape_integral(tape_along, t: float, at_zero: float, ends: tuple[float, float], noise: float) -> dict:
-    """``∫_{-t}^{t} tape_along(s) ds`` by composite Simpson on 9 points against ``L(t) - L(-t)`` (``ends``).
+def _tape_integral(tape_at, t: float, at_zero: tuple[float, float], noise: float) -> dict:
+    """``∫_{-t}^{t} g(s) ds`` by composite Simpson on 9 points against ``L(t) - L(-t)``.
 
-    ``at_zero`` is the tape at s = 0 (already known). The quadrature's error is estimated as ``|S9 - S5| / 15``, the
-    loss change's as ``2 sqrt(2) noise``.
+    ``tape_at(s) -> (L, g)`` gives the loss and the tape along the direction at ``s``; ``at_zero`` is that pair at
+    s = 0 (already known). The uncertainty (relative to the loss change, 2 sigma) adds the quadrature's error
+    ``|S9 - S5| / 15``, the round-off of the two end losses ``2 sqrt(2) noise``, and the loss's jumps along the
+    segment (contact or stick-slip events, which the tape cannot see): the scatter of
+    ``L(s_{i+1}) - L(s_i) - h (g_i + g_{i+1}) / 2`` over the 8 intervals less its round-off part (``2 noise²`` in
+    variance; round-off telescopes, jumps add up like a random walk), times ``2 sqrt(8)``.
     """
     s = np.linspace(-t, t, 9)
-    values = np.array([at_zero if abs(x) < 1e-300 else tape_along(float(x)) for x in s])
+    nodes = [at_zero if abs(x) < 1e-300 else tape_at(float(x)) for x in s]
+    losses, values = np.array([n[0] for n in nodes]), np.array([n[1] for n in nodes])
 
     def simpson(points: np.ndarray, h: float) -> float:
         return float(h / 3.0 * (points[0] + points[-1] + 4.0 * points[1:-1:2].sum() + 2.0 * points[2:-1:2].sum()))
 
     fine, coarse = simpson(values, t / 4.0), simpson(values[::2], t / 2.0)
-    change = ends[0] - ends[1]
-    uncertainty = (abs(fine - coarse) / 15.0 + 2.0 * math.sqrt(2.0) * noise) / max(abs(change), 1e-300)
-    return {"t": t, "nodes": s.tolist(), "tape_along_nodes": values.tolist(), "tape_integral": fine,
-            "tape_integral_5": coarse, "loss_change": change, "uncertainty": uncertainty,
-            "rel_error": abs(fine - change) / max(abs(change), 1e-300)}
+    change = float(losses[-1] - losses[0])
+    increments = np.diff(losses) - 0.5 * (values[1:] + values[:-1]) * (t / 4.0)
+    roughness = math.sqrt(max(float(np.var(increments, ddof=1)) - 2.0 * noise**2, 0.0))
+    uncertainty = (abs(fine - coarse) / 15.0 + 2.0 * math.sqrt(2.0) * noise + 2.0 * math.sqrt(8.0) * roughness) / max(
+        abs(change), 1e-300)
+    return {"t": t, "nodes": s.tolist(), "tape_along_nodes": values.tolist(), "loss_nodes": losses.tolist(),
+            "tape_integral": fine, "tape_integral_5": coarse, "loss_change": change, "roughness": roughness,
+            "uncertainty": uncertainty, "rel_error": abs(fine - change) / max(abs(change), 1e-300)}
 
 
 def _relative_error(tape: np.ndarray, fd: np.ndarray) -> float:
@@ -1726,11 +1733,12 @@ def _random_direction_main(args) -> int:
                               "tape": entry["tape_along"], "fd": entry["fd_along"],
                               "fd_uncertainty": entry["fd_uncertainty"], "reference": entry["reference"],
                               "reference_value": reference, "rel_error": entry["rel_error"],
-                              "reference_uncertainty": entry["reference_uncertainty"], "passed": entry["passed"],
-                              "marginal": entry["marginal"]})
-                log.info("%-5s %.2f s %-11s tape %+.4e fd %+.4e (±%.1f %%) %-8s error %.2f %% %s", name, horizon,
-                         parameter, entry["tape_along"], entry["fd_along"], 100 * entry["fd_uncertainty"],
-                         entry["reference"], 100 * entry["rel_error"], "ok" if entry["passed"] else "FAIL")
+                              "reference_uncertainty": entry["reference_uncertainty"], "passed": entry["passed"]})
+                log.info("%-5s %.2f s %-11s tape %+.4e fd %+.4e (±%.1f %%) %-8s error %.2f %% ± %.1f %% %s", name,
+                         horizon, parameter, entry["tape_along"], entry["fd_along"], 100 * entry["fd_uncertainty"],
+                         entry["reference"], 100 * entry["rel_error"], 100 * entry["reference_uncertainty"],
+                         "ok" if entry["passed"] else "FAIL (reference too rough)" if entry[
+                             "reference_uncertainty"] > args.threshold / 2 else "FAIL")
     report = {"robot": spec.name, "twin": args.twin, "config": asdict(rollout.cfg), "worlds": args.worlds,
               "dt": args.dt, "weight": args.weight, "rel_eps": rel_eps, "threshold": args.threshold,
               "passed": all(run["passed"] for run in runs), "table": table, "runs": runs}
