@@ -11,12 +11,12 @@ The twin takes the training simulator's armature floor (``sim.min_armature``), h
 step and reads its figures from ``train.learnable.twin`` (fitted by ``python -m decap_diff.sim.sysid``).
 The reference follows each world's episode step over the horizon, and with ``train.learnable.closed_loop`` (the
 default) the actor acts at every policy step on the twin's observation (its torque an input of the tape: dL/dw
-includes the policy's reaction, not its derivative w.r.t. the state); otherwise its current action is held.
+includes the policy's reaction, not its derivative w.r.t. the state), built from device tensors of the twin's state
+without a host round trip; otherwise its current action is held.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import numpy as np
@@ -63,21 +63,17 @@ class ScheduleUpdater:
             raise ValueError(f"train.learnable.horizon_s={cfg.horizon_s}: must lie in (0, {MAX_HORIZON_S}] s (longer "
                              "differentiable rollouts through contact give gradients that finite differences do not "
                              "confirm)")
-        from decap_diff.sim.sysid import training_step_figures
+        from decap_diff.sim.sysid import twin_settings
 
         self.env = env
         self.cfg = cfg
         group_count = env.schedule.group_count
-        twin = dataclasses.asdict(cfg.twin)
-        step = training_step_figures(env.sim_cfg, cfg.dt) if twin.pop("match_training_step") else {
-            "min_armature": env.sim_cfg.min_armature}
-        every = step.get("loss_every", 1)
+        settings = twin_settings(cfg.twin, env.sim_cfg, cfg.dt)
+        every = settings.get("loss_every", 1)
         steps = max(1, int(round(cfg.horizon_s / cfg.dt / every))) * every
-        control_substeps = max(1, int(round(env.sim_cfg.control_dt / cfg.dt)))
         self.rollout = DiffRollout(
             env.spec,
-            DiffCfg(device=str(env.model.device), world_count=cfg.worlds, dt=cfg.dt, steps=steps,
-                    control_substeps=control_substeps, **twin, **step),
+            DiffCfg(device=str(env.model.device), world_count=cfg.worlds, dt=cfg.dt, steps=steps, **settings),
             joint_group=env.joint_groups(group_count) if group_count > 1 else None,
         )
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
@@ -100,20 +96,23 @@ class ScheduleUpdater:
         if unsupported:
             raise ValueError(f"closed-loop learnable updates observe {list(TWIN_OBS)}; the policy also observes "
                              f"{unsupported} (set train.learnable.closed_loop=false)")
-        default_pose = torch.as_tensor(env.spec.per_joint(env.spec.default_joint_pos), dtype=torch.float32)
-        last = {"action": action.detach().cpu().float()}
+        device = env.torch_device
+        default_pose = torch.as_tensor(env.spec.per_joint(env.spec.default_joint_pos), dtype=torch.float32,
+                                       device=device)
+        last = {"action": action.detach().float()}
+        commands = commands.to(device).float()
 
-        def policy(segment: int, joint_q: np.ndarray, joint_qd: np.ndarray) -> np.ndarray:
-            q = torch.as_tensor(joint_q, dtype=torch.float32)
-            terms = {"projected_gravity": projected_gravity(q[:, 3:7]), "commands": commands.cpu().float(),
-                     "joint_pos_rel": q[:, FREE_COORDS:] - default_pose,
-                     "joint_vel": torch.as_tensor(joint_qd[:, FREE_DOFS:], dtype=torch.float32),
+        def policy(segment: int, joint_q: torch.Tensor, joint_qd: torch.Tensor) -> torch.Tensor:
+            # The twin's state as device tensors: the observation and the actor stay on the device, no host sync.
+            q, qd = joint_q.to(device), joint_qd.to(device)
+            terms = {"projected_gravity": projected_gravity(q[:, 3:7]), "commands": commands,
+                     "joint_pos_rel": q[:, FREE_COORDS:] - default_pose, "joint_vel": qd[:, FREE_DOFS:],
                      "last_action": last["action"]}
-            obs = build_observation(layout, terms, clip=env.cfg.obs_clip).to(env.torch_device)
+            obs = build_observation(layout, terms, clip=env.cfg.obs_clip)
             with torch.inference_mode():
                 action = actor(TensorDict({"policy": obs}, batch_size=[obs.shape[0]]))
-            last["action"] = action.detach().cpu().float()
-            return self._torque(action).cpu().numpy()
+            last["action"] = action.detach().float()
+            return self._torque(action)
 
         return policy
 
