@@ -1,8 +1,12 @@
 #!/usr/bin/env bash
 # One GPU lease's work, meant to run in the background (`setsid nohup bash ... &`) so that it outlives the call that
-# starts it and the 10-minute limit of a call: the gait acceptance run (run.sh, to the end), then the packing
-# benchmark and the speed issue's stage table. Everything appends to ROOT/lease.log; poll it from later calls
-# (`tail ROOT/lease.log`) and copy ROOT back each time, since a machine can be taken back at any moment.
+# starts it and the 10-minute limit of a call. In order, each step skipped once done:
+#   1. the rollout-graph check on the GPU: tests/test_rollout.py's graph == eager test, then
+#      `bench train --rollout eager,graph` (ROOT/graph_test.log, ROOT/bench_rollout.json);
+#   2. the gait acceptance run (run.sh, to the end) with train.rollout=graph if that test passed, else eager;
+#   3. the packing benchmark and the speed issue's stage table (ROOT/packed.json, ROOT/stages.json).
+# Everything appends to ROOT/lease.log; poll it from later calls (`tail ROOT/lease.log`) and copy ROOT back each
+# time, since a machine can be taken back at any moment (then carry ROOT to the next machine and start this again).
 #
 #   setsid nohup bash experiments/gait_acceptance/gpu_lease.sh [ROOT (default runs/go1_acceptance)] &
 set -u
@@ -10,9 +14,21 @@ root=${1:-runs/go1_acceptance}
 mkdir -p "$root"
 exec >>"$root/lease.log" 2>&1
 echo "lease: start $(date -u +%FT%TZ) on $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null)"
-bash "$(dirname "$0")/run.sh" "$root" || { echo "lease: acceptance stopped"; exit 1; }
-python -m decap_diff.bench packed --runs 4 --root "$root/packed" --json "$root/packed.json" -- robot=go1 \
-  stage=torque position_policy="$root/main/position/checkpoint.pt" imitation="$root/main/imitation.npz" \
-  train.iterations=200 train.quality=false train.eval_steps=0 || echo "lease: packed benchmark failed"
+if [ ! -f "$root/graph_test.log" ]; then
+  timeout 300 python -m pytest tests/test_rollout.py -q -x -k graph_rollout_matches_eager -p no:cacheprovider \
+    >"$root/graph_test.log" 2>&1 && touch "$root/graph_ok"
+  echo "lease: graph test $([ -f "$root/graph_ok" ] && echo passed || echo failed) $(date -u +%T)"
+  timeout 240 python -m decap_diff.bench train --device cuda --worlds 4096 --steps 20 --rollout eager,graph \
+    --json "$root/bench_rollout.json" >"$root/bench_rollout.log" 2>&1
+  echo "lease: bench train --rollout eager,graph rc=$? $(date -u +%T)"
+fi
+mode=eager
+[ -f "$root/graph_ok" ] && mode=graph
+echo "lease: acceptance with train.rollout=$mode"
+bash "$(dirname "$0")/run.sh" "$root" train.rollout=$mode || { echo "lease: acceptance stopped"; exit 1; }
+[ -f "$root/packed.json" ] || python -m decap_diff.bench packed --runs 4 --root "$root/packed" \
+  --json "$root/packed.json" -- robot=go1 stage=torque position_policy="$root/main/position/checkpoint.pt" \
+  imitation="$root/main/imitation.npz" train.iterations=200 train.quality=false train.eval_steps=0 \
+  train.rollout=$mode || echo "lease: packed benchmark failed"
 python benchmarks/stages.py --main "$root/main" --packed "$root/packed.json" --json "$root/stages.json"
 echo "lease: done $(date -u +%FT%TZ)"
