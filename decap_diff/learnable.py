@@ -24,6 +24,7 @@ import torch
 
 from decap_diff.conf.schema import LearnableUpdateCfg
 from decap_diff.sim.model import FREE_COORDS, FREE_DOFS
+from decap_diff.sim.terms import quat_rotate_inverse
 
 MAX_HORIZON_S = 0.2
 """Longest differentiable horizon [s]: past it the tape's gradients of contact-rich standing drift from finite
@@ -34,13 +35,11 @@ TWIN_OBS = ("projected_gravity", "commands", "joint_pos_rel", "joint_vel", "last
 
 
 def projected_gravity(quaternion_xyzw: torch.Tensor) -> torch.Tensor:
-    """Unit gravity (0, 0, -1) in the base frame, shape (W, 3), from the base quaternion (x, y, z, w), (W, 4)."""
-    u, w = quaternion_xyzw[:, :3], quaternion_xyzw[:, 3:4]
-    g = torch.zeros_like(u)
-    g[:, 2] = -1.0
-    # rotate by the inverse quaternion: v' = v - 2w (u x v) + 2 u x (u x v)
-    uv = torch.linalg.cross(u, g)
-    return g - 2.0 * w * uv + 2.0 * torch.linalg.cross(u, uv)
+    """Unit gravity (0, 0, -1) in the base frame, shape (W, 3), from the base quaternion (x, y, z, w), (W, 4): the
+    env's ``projected_gravity`` observation (the same rotation, :func:`decap_diff.sim.terms.quat_rotate_inverse`)."""
+    gravity = torch.zeros_like(quaternion_xyzw[:, :3])
+    gravity[:, 2] = -1.0
+    return quat_rotate_inverse(quaternion_xyzw, gravity)
 
 
 SNR_WINDOW = 10

@@ -108,11 +108,11 @@ class RolloutStep:
             until the next step).
         """
         env, alg = self.env, self.alg
-        if self.graph and env.regular_step() and self._warmups >= GRAPH_WARMUP_STEPS:
+        regular = self.graph and env.regular_step()
+        if regular and self._warmups >= GRAPH_WARMUP_STEPS:
             out = self._replay(obs) if self.captured else self._capture(obs)
         else:
-            if self.graph and env.regular_step():
-                self._warmups += 1
+            self._warmups += regular
             self.eager_steps += 1
             out = env.step(alg.act(obs))
         alg.process_env_step(*out)
