@@ -1,11 +1,12 @@
-"""``python -m decap_diff.bench physics|env|train|profile|update|packed``: measured throughput, JSON out.
+"""``python -m decap_diff.bench physics|env|train|profile|update|packed|learnable``: measured throughput, JSON out.
 
 ``profile`` splits PPO iterations into phases (physics substeps, the env's torch side, actor, storage, returns,
 update, statistics) with a device sync around each, and reports seconds per iteration of each phase beside the
 unsynchronised iteration time measured in the same run (the syncs remove overlap, so the phases add up to more).
 ``update`` times one PPO update of each path (rsl-rl-lib's, sync-free, CUDA graph) on one stored rollout and
-reports how far their networks end apart. ``train --rollout eager,graph`` times PPO iterations with each rollout
-step (eager, or replayed CUDA graphs: ``decap_diff.policies.rollout``) in the same run. ``packed`` times
+reports how far their networks end apart; ``learnable`` does the same for the learnable schedule's update
+(differentiable rollouts eager and from CUDA graphs). ``train --rollout eager,graph`` times PPO iterations with
+each rollout step (eager, or replayed CUDA graphs: ``decap_diff.policies.rollout``) in the same run. ``packed`` times
 ``decap_diff.train`` runs (the overrides after ``--``) alone and ``--runs`` of them side by side
 (``decap_diff.sweep``), and how far the same seed ends apart.
 
@@ -211,10 +212,49 @@ def update_comparison(env, repeats: int) -> dict:
     return out
 
 
+def learnable_comparison(env, updates: int) -> dict:
+    """Seconds per learnable-schedule update (``decap_diff.learnable.ScheduleUpdater``: a taped closed-loop
+    rollout and a prior-free one), eager and replayed from CUDA graphs, and how far their gradients end apart.
+
+    Both paths sample the same worlds from the same env state with the same (untrained) actor and a fresh schedule
+    each; ``first_update_s`` of the first path includes compiling the rollout's kernels. ``max_rel_grad_diff`` is
+    the largest |graph - eager| / |eager| of dL/dw over the updates.
+    """
+    import numpy as np
+
+    from decap_diff.conf.schema import LearnableUpdateCfg, PPOCfg
+    from decap_diff.learnable import ScheduleUpdater
+    from decap_diff.policies.ppo import build_ppo
+    from decap_diff.priors import LearnableSchedule
+
+    actor = build_ppo(env, PPOCfg(), seed=0).actor
+    env.schedule = LearnableSchedule()
+    out, grads = {}, {}
+    for mode in ("eager", "graph"):
+        cfg = LearnableUpdateCfg(worlds=min(LearnableUpdateCfg.worlds, env.num_envs), graph=mode == "graph")
+        updater = ScheduleUpdater(env, cfg, seed=0)
+        schedule = LearnableSchedule()
+        times, grads[mode] = [], []
+        for _ in range(updates):
+            _sync(env.model.device)
+            t = time.perf_counter()
+            scalars = updater.update(actor, schedule)
+            _sync(env.model.device)
+            times.append(time.perf_counter() - t)
+            grads[mode].append(scalars["Learnable/dL_dw_g0"])
+        out[mode] = {"first_update_s": times[0], "update_s": sum(times[1:]) / max(len(times) - 1, 1),
+                     "replayed": updater.rollout.last_replayed, "worlds": updater.cfg.worlds,
+                     "physics_steps": updater.rollout.cfg.steps}
+    eager, graph = np.array(grads["eager"]), np.array(grads["graph"])
+    out["max_rel_grad_diff"] = float(np.max(np.abs(graph - eager) / np.maximum(np.abs(eager), 1e-30)))
+    out["bit_identical"] = bool(np.array_equal(graph, eager))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m decap_diff.bench", description=__doc__.split("\n")[0],
                                      usage="%(prog)s MODE [options] [-- TRAIN_OVERRIDES (packed)]")
-    parser.add_argument("mode", choices=("physics", "env", "train", "profile", "update", "packed"))
+    parser.add_argument("mode", choices=("physics", "env", "train", "profile", "update", "packed", "learnable"))
     parser.add_argument("--robot", default="go1")
     parser.add_argument("--action-mode", default="decap_torque", choices=("position", "torque", "decap_torque"))
     parser.add_argument("--device", default="", help="cuda, cuda:N or cpu (default: CUDA when present)")
@@ -288,6 +328,9 @@ def main(argv: list[str] | None = None) -> int:
         result["policy_steps_per_s"] = env_steps(env, args.steps)
     elif args.mode == "update":
         result["updates"] = update_comparison(env, max(2, args.steps))
+        result["policy_steps_per_s"] = raw
+    elif args.mode == "learnable":
+        result["learnable"] = learnable_comparison(env, max(2, args.steps))
         result["policy_steps_per_s"] = raw
     else:
         env._reset_worlds(torch.ones(env.num_envs, dtype=torch.bool, device=env.torch_device))

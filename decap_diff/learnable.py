@@ -72,7 +72,8 @@ class ScheduleUpdater:
         steps = max(1, int(round(cfg.horizon_s / cfg.dt / every))) * every
         self.rollout = DiffRollout(
             env.spec,
-            DiffCfg(device=str(env.model.device), world_count=cfg.worlds, dt=cfg.dt, steps=steps, **settings),
+            DiffCfg(device=str(env.model.device), world_count=cfg.worlds, dt=cfg.dt, steps=steps, graph=cfg.graph,
+                    **settings),
             joint_group=env.joint_groups(group_count) if group_count > 1 else None,
         )
         self.generator = torch.Generator(device="cpu").manual_seed(seed)

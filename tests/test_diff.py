@@ -289,3 +289,59 @@ def test_closed_loop_reads_device_tensors_and_equals_its_open_loop_replay(rollou
     np.testing.assert_array_equal(replay_grads["tau_policy"], grads["tau_policy"])
     with pytest.raises(ValueError, match="shape"):
         rollout.loss(s["joint_q"], s["joint_qd"], s["q_ref"], None, WEIGHT, policy=lambda k, q, qd: q)
+
+
+def _cuda_available() -> bool:
+    import warp as wp
+
+    return wp.is_cuda_available()
+
+
+@pytest.mark.skipif(not _cuda_available(), reason="CUDA graphs need a CUDA device")
+def test_graph_replay_equals_eager_calls(spec):
+    """On CUDA the second call of each kind captures its forward and backward pass, and replays give what eager
+    calls give, for new inputs each time, with the closed-loop policy acting between the policy steps' graphs."""
+    import torch
+
+    rollouts = {mode: DiffRollout(spec, DiffCfg(device="cuda", world_count=4, steps=100, graph=mode == "graph"))
+                for mode in ("eager", "graph")}
+    joint_q, joint_qd = rollouts["eager"].settle(0.3)
+    rng = np.random.default_rng(0)
+    S = rollouts["eager"].cfg.segment_count
+    q_ref = spec.per_joint(spec.default_joint_pos) + rng.uniform(-0.1, 0.1, (S, 4, 12))
+    masses = rollouts["eager"].model.body_mass.numpy().reshape(4, -1).copy()  # on the CPU numpy() is a view
+
+    def policy(segment, q, qd):
+        return -0.3 * qd[:, 6:] + 0.2 * torch.sin(q[:, 7:]) + 0.05 * segment
+
+    def calls(rollout):
+        rollout.set_figures(contact_ke=DiffCfg.contact_ke)
+        out = []
+        for weight in (0.5, 0.7, 0.2):
+            loss, grads = rollout.loss_and_grad(joint_q, joint_qd, q_ref, None, weight, policy=policy,
+                                                wrt=("weight", "kp", "tau_policy", "joint_q"))
+            out.append(("loss_and_grad", rollout.last_replayed, loss, grads))
+        for weight in (0.0, 0.1, 0.3):
+            out.append(("loss", rollout.last_replayed,
+                        rollout.loss(joint_q, joint_qd, q_ref, None, weight, policy=policy), {}))
+        for mass_scale in (1.0, 1.1, 0.9):
+            loss, grads = rollout.rollout({"joint_q": joint_q, "joint_qd": joint_qd, "q_ref": q_ref, "weight": 0.4,
+                                           "body_mass": masses * mass_scale}, wrt=("weight", "body_mass"))
+            out.append(("rollout", rollout.last_replayed, loss, grads))
+        rollout.set_figures(contact_ke=3.0e4)  # drops the graphs: scalar figures are frozen into them
+        loss, grads = rollout.loss_and_grad(joint_q, joint_qd, q_ref, None, 0.5, policy=policy, wrt=("weight",))
+        out.append(("after set_figures", rollout.last_replayed, loss, grads))
+        return out
+
+    eager, graph = calls(rollouts["eager"]), calls(rollouts["graph"])
+    assert [replayed for _, replayed, _, _ in eager] == [False] * 10
+    assert [replayed for _, replayed, _, _ in graph] == [False, True, True] * 3 + [False]
+    again = calls(rollouts["eager"])
+    deterministic = all(np.array_equal(a[2], b[2]) for a, b in zip(eager, again, strict=True))
+    for (kind, _, loss, grads), (_, _, graph_loss, graph_grads) in zip(eager, graph, strict=True):
+        assert np.all(np.isfinite(loss)), kind
+        compare = np.testing.assert_array_equal if deterministic else (
+            lambda a, b, err_msg: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-9, err_msg=err_msg))
+        compare(graph_loss, loss, err_msg=kind)
+        for name in grads:
+            compare(graph_grads[name], grads[name], err_msg=f"{kind}: {name}")

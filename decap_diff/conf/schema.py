@@ -117,6 +117,8 @@ class LearnableUpdateCfg:
         twin: The twin's figures (a robot config's calibrated block sets them).
         closed_loop: The actor acts at every policy step of the rollout on the twin's observation (else its
             current action is held over the horizon).
+        graph: On CUDA, replay the rollouts as captured CUDA graphs after their first call (``DiffCfg.graph``;
+            off until its GPU test has passed).
     """
 
     interval: int = 10
@@ -125,6 +127,7 @@ class LearnableUpdateCfg:
     dt: float = 0.0005
     twin: TwinCfg = field(default_factory=TwinCfg)
     closed_loop: bool = True
+    graph: bool = False
 
 
 @dataclass

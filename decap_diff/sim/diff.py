@@ -70,12 +70,13 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import functools
 import json
 import logging
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -220,6 +221,11 @@ class DiffCfg:
             semi-implicit Euler at step h advances angles with each step's end velocity, so they lead by about
             ``(h / 2) * (qd - qd_start)``. The twin's law and loss read ``q + position_lead * (qd - qd_start)``;
             0.0025 matches MuJoCo-Warp at 5 ms (early joint error 5-8x smaller), 0 reads the twin's own angles.
+        graph: On CUDA, capture the forward and backward pass of :meth:`DiffRollout.loss_and_grad`,
+            :meth:`DiffRollout.loss` and :meth:`DiffRollout.rollout` (built-in loss) as CUDA graphs at the second call
+            of each kind and replay them from then on: the same kernels on the same buffers, without Python's cost
+            per launch (about 4300 launches per taped 8 x 100 rollout). Ignored on the CPU. Off by default until
+            ``tests/test_diff.py::test_graph_replay_equals_eager_calls`` has passed on a GPU.
     """
 
     device: str = ""
@@ -245,6 +251,7 @@ class DiffCfg:
     joint_friction: float = 0.0
     friction_velocity: float = 0.1
     position_lead: float = 0.0
+    graph: bool = False
 
     @property
     def horizon(self) -> float:
@@ -393,6 +400,16 @@ def public_body_force_kernel(
 _MASS_MATRIX_BUFFERS = ("M", "J", "P", "H", "L")  # SolverFeatherstone scratch shared across steps (newton 1.8)
 
 
+@dataclass
+class _Graphs:
+    """The CUDA graphs of one kind of :class:`DiffRollout` call (see ``DiffRollout._capture``)."""
+
+    tape: wp.Tape | None  # records the captured forward kernels, for the backward capture; kept with the graphs
+    forward: list[tuple[int, wp.Graph]]  # per piece: its first physics step and graph
+    backward: wp.Graph | None
+    zero: wp.Graph | None
+
+
 def _as_numpy(value, name: str) -> np.ndarray:
     """A float64 NumPy copy of a NumPy array, torch tensor, sequence or scalar."""
     if hasattr(value, "detach"):  # torch tensor, without importing torch
@@ -429,7 +446,9 @@ class DiffRollout:
         states: T + 1 states; ``states[k]`` is the state before physics step k of the latest rollout.
         joint_group: Group index per actuated joint, shape (J,).
         last_timing: Wall-clock seconds of the latest call: ``forward`` (taped in :meth:`loss_and_grad`),
-            ``backward`` and ``total``.
+            ``backward`` and ``total``. On CUDA the kernels run asynchronously: ``forward`` is the time to launch
+            them, and ``total`` includes reading the results back.
+        last_replayed: Whether the latest call replayed captured CUDA graphs (``cfg.graph``).
     """
 
     def __init__(
@@ -513,7 +532,11 @@ class DiffRollout:
         self._views: list | None = None
         self._torch_views: dict | None = None
         self._tape = wp.Tape()
+        self._ones = wp.ones(cfg.world_count, dtype=float, device=self.device)  # the per-world losses' seed
+        self._graphs: dict[tuple, _Graphs | None] = {}  # captured calls by kind, None: not capturable (see _call)
+        self._seen: set[tuple] = set()  # kinds called once eagerly: captured at their next call
         self.last_timing: dict[str, float] = {}
+        self.last_replayed = False
         log.info("differentiable rollout: %d worlds of %s, %d steps of %g s on %s", cfg.world_count, spec.name,
                  steps, cfg.dt, self.device)
 
@@ -569,7 +592,8 @@ class DiffRollout:
         if getattr(self.solver, "joint_armature_effective", self.model.joint_armature) is not self.model.joint_armature:
             raise RuntimeError("SolverFeatherstone keeps its own armature copy (kinematic joints); rebuild instead")
         self._apply_figures()  # in place: the solver reads the model's arrays
-
+        self._graphs.clear()  # captured kernels hold the old figures' scalar arguments
+        self._seen.clear()
 
     def loss_and_grad(
         self,
@@ -625,12 +649,9 @@ class DiffRollout:
         if unknown:
             raise ValueError(f"cannot differentiate w.r.t. {unknown}; valid: {', '.join(valid)}")
         self._set_inputs(joint_q, joint_qd, q_ref, tau_policy, weights, kp, kd, tau_offset, height_ref)
-        tape = self._tape
-        start = time.perf_counter()
-        try:
-            loss = self._forward(tape, policy)
-            forward = time.perf_counter() - start
-            tape.backward(self._loss)
+        with self._call(("loss_and_grad", policy is not None), policy,
+                        backward=lambda tape: tape.backward(self._loss)) as timing:
+            loss = float(self._loss.numpy()[0])
             state0, model = self.states[0], self.model
             arrays = dict(self._params, tau_policy=self._tau_policy, joint_q=state0.joint_q,
                           joint_qd=state0.joint_qd, contact_ke=model.shape_material_ke,
@@ -646,10 +667,7 @@ class DiffRollout:
                 if name in self._params and len(self._param_shapes[name]) < 2:
                     grad = grad.sum(axis=0)  # a shared value: the sum of the worlds' gradients
                 grads[name] = grad.reshape(shapes.get(name, grad.shape))
-            total = time.perf_counter() - start
-        finally:
-            tape.reset()  # zeroes every gradient the tape touched and forgets the launches, also after an error
-        self.last_timing = {"forward": forward, "backward": total - forward, "total": total}
+        self.last_timing = timing
         return loss, grads
 
     def rollout(
@@ -741,39 +759,38 @@ class DiffRollout:
                 wp.launch(loss_fn, dim=W, inputs=[k + 1, *views[k + 1], *loss_inputs], outputs=[world_loss],
                           device=self.device)
 
-        tape = self._tape
-        start = time.perf_counter()
+        result = {}
+
+        def backward(tape) -> None:
+            if not trajectory:
+                tape.backward(grads={world_loss: self._ones})
+                return
+            # torch on Warp's stream (ordered with the rollout), with autograd also inside torch_rollout
+            with self._torch_stream(), torch.enable_grad():
+                recorded = self._trajectory()
+                values = loss_fn(recorded)
+                if not isinstance(values, torch.Tensor) or values.shape != (W,):
+                    raise ValueError(f"loss_fn must return a torch tensor of shape ({W},), got "
+                                     f"{getattr(values, 'shape', type(values))}")
+                fields = [recorded.joint_q, recorded.joint_qd, recorded.body_q, recorded.body_qd]
+                adjoints = torch.autograd.grad(values.sum(), fields, allow_unused=True)
+                seeds = {}
+                for k, state in enumerate(self.states):
+                    for array, adjoint in zip((state.joint_q, state.joint_qd, state.body_q, state.body_qd),
+                                              adjoints, strict=True):
+                        if adjoint is not None:
+                            seeds[array] = wp.from_torch(adjoint[k].reshape(array.shape[0], -1).squeeze(-1)
+                                                         .contiguous().float(), dtype=array.dtype)
+                result["loss"] = values.detach().double().cpu().numpy()
+            tape.backward(grads=seeds)
+
         world_loss.zero_()
-        try:
-            self._forward(tape, policy, sample=sample)
-            forward = time.perf_counter() - start
-            if trajectory:
-                # torch on Warp's stream (ordered with the rollout), with autograd also inside torch_rollout
-                with self._torch_stream(), torch.enable_grad():
-                    recorded = self._trajectory()
-                    values = loss_fn(recorded)
-                    if not isinstance(values, torch.Tensor) or values.shape != (W,):
-                        raise ValueError(f"loss_fn must return a torch tensor of shape ({W},), got "
-                                         f"{getattr(values, 'shape', type(values))}")
-                    fields = [recorded.joint_q, recorded.joint_qd, recorded.body_q, recorded.body_qd]
-                    adjoints = torch.autograd.grad(values.sum(), fields, allow_unused=True)
-                    seeds = {}
-                    for k, state in enumerate(self.states):
-                        for array, adjoint in zip((state.joint_q, state.joint_qd, state.body_q, state.body_qd),
-                                                  adjoints, strict=True):
-                            if adjoint is not None:
-                                seeds[array] = wp.from_torch(adjoint[k].reshape(array.shape[0], -1).squeeze(-1)
-                                                             .contiguous().float(), dtype=array.dtype)
-                    loss = values.detach().double().cpu().numpy()
-                tape.backward(grads=seeds)
-            else:
-                loss = world_loss.numpy().astype(np.float64)
-                tape.backward(grads={world_loss: wp.ones(W, dtype=float, device=self.device)})
+        # only the built-in loss is captured: a user kernel's scalar inputs would be frozen into the graph
+        kind = ("rollout", policy is not None) if loss_fn is None else None
+        with self._call(kind, policy, sample=sample, backward=backward) as timing:
+            loss = result["loss"] if trajectory else world_loss.numpy().astype(np.float64)
             grads = {name: self._world_grad(name) for name in wrt}
-            total = time.perf_counter() - start
-        finally:
-            tape.reset()
-        self.last_timing = {"forward": forward, "backward": total - forward, "total": total}
+        self.last_timing = timing
         return loss, grads
 
     def _per_world_figure(self, name: str, value) -> np.ndarray:
@@ -862,9 +879,9 @@ class DiffRollout:
     ) -> float:
         """The loss of :meth:`loss_and_grad` (same arguments and forward), without recording a tape."""
         self._set_inputs(joint_q, joint_qd, q_ref, tau_policy, weights, kp, kd, tau_offset, height_ref)
-        start = time.perf_counter()
-        loss = self._forward(None, policy)
-        self.last_timing = {"forward": time.perf_counter() - start}
+        with self._call(("loss", policy is not None), policy) as timing:
+            loss = float(self._loss.numpy()[0])
+        self.last_timing = timing
         return loss
 
     def settle(self, seconds: float = 0.5, joint_q=None, q_ref=None) -> tuple[np.ndarray, np.ndarray]:
@@ -966,44 +983,132 @@ class DiffRollout:
         """The policy torque per policy step of the latest rollout [N·m], shape (S, W, J) (closed loop: as computed)."""
         return self._tau_policy.numpy().astype(np.float64)
 
-    def _forward(self, tape, policy=None, sample=None) -> float:
-        """Runs the rollout from ``states[0]`` (recording kernels on ``tape`` unless ``None``); returns the loss.
+    @contextlib.contextmanager
+    def _call(self, kind: tuple | None, policy=None, sample=None, backward=None):
+        """One call's forward pass and, with ``backward(tape)``, its backward pass; the body reads the results.
+
+        Eager (the first call of each ``kind``; every call on the CPU, with ``cfg.graph`` off or ``kind`` None), or on
+        CUDA from the CUDA graphs captured at the second call of its kind (:meth:`_capture`) and replayed since: the
+        same kernels on the same buffers, with ``policy`` (torch, on Warp's stream) run between the policy steps'
+        graphs. After the body the gradients are zeroed (and an eager tape forgets its launches), also after an
+        error. Yields the timing dict that becomes :attr:`last_timing`.
+        """
+        taped = backward is not None
+        use_graph = self.cfg.graph and self.device.is_cuda and kind is not None
+        if use_graph and kind not in self._graphs and kind in self._seen:
+            try:
+                self._graphs[kind] = self._capture(taped, policy is not None, sample, backward)
+            except Exception as error:  # e.g. a newer solver that syncs inside its step: stay eager for this kind
+                log.warning("differentiable rollout: cannot capture %s as a CUDA graph (%s); running it eagerly",
+                            kind, error)
+                self._graphs[kind] = None
+        self._seen.add(kind)
+        entry = self._graphs.get(kind) if use_graph else None
+        tape = self._tape if taped else None
+        self.last_replayed = entry is not None
+        timing = {}
+        start = time.perf_counter()
+        try:
+            if entry is None:
+                self._forward(tape, policy, sample)
+                timing["forward"] = time.perf_counter() - start
+                if taped:
+                    backward(tape)
+            else:
+                for i, (first, graph) in enumerate(entry.forward):
+                    if i:
+                        self._apply_policy(policy, first // self.cfg.control_substeps, self.states[first])
+                    wp.capture_launch(graph)
+                timing["forward"] = time.perf_counter() - start
+                if entry.backward is not None:
+                    wp.capture_launch(entry.backward)
+            yield timing
+        finally:
+            if entry is None:
+                if tape is not None:
+                    tape.reset()  # zeroes every gradient the tape touched and forgets the launches
+            elif entry.zero is not None:
+                wp.capture_launch(entry.zero)
+        timing["total"] = time.perf_counter() - start
+        if taped:
+            timing["backward"] = timing["total"] - timing["forward"]
+
+    def _capture(self, taped: bool, closed_loop: bool, sample, backward) -> _Graphs:
+        """CUDA graphs of one kind of call: a forward graph per piece of :meth:`_pieces` (recorded on a tape of its
+        own when ``taped``), the backward pass, and the zeroing of the gradients it writes.
+
+        Capturing runs nothing; the kind's first call ran eagerly, so every kernel is loaded and every buffer the
+        solver allocates on first use exists. Scalar kernel arguments are frozen into the graphs, so
+        :meth:`set_figures` drops them.
+        """
+        tape = wp.Tape() if taped else None
+        forward = []
+        for first, run in self._pieces(tape, closed_loop, sample):
+            with wp.ScopedCapture(device=self.device) as capture:
+                run()
+            forward.append((first, capture.graph))
+        back = zero = None
+        if taped:
+            with wp.ScopedCapture(device=self.device) as capture:
+                backward(tape)
+            back = capture.graph
+            with wp.ScopedCapture(device=self.device) as capture:
+                tape.zero()
+            zero = capture.graph
+        log.info("differentiable rollout: captured %d forward graph(s)%s", len(forward),
+                 " and the backward pass" if taped else "")
+        return _Graphs(tape, forward, back, zero)
+
+    def _forward(self, tape, policy=None, sample=None) -> None:
+        """Runs the rollout from ``states[0]`` eagerly (recording kernels on ``tape`` unless ``None``).
 
         With a ``policy`` (see :meth:`loss_and_grad`), each policy step's torque is computed from the twin's state
         at its start, outside the tape, before that step's kernels are recorded. ``sample(k, state, segment)``
         launches the loss kernels after physics step k (state ``states[k + 1]``); ``None`` adds the tracking loss
         into ``_loss`` every ``cfg.loss_every`` steps.
         """
+        for i, (first, run) in enumerate(self._pieces(tape, policy is not None, sample)):
+            if i:
+                self._apply_policy(policy, first // self.cfg.control_substeps, self.states[first])
+            run()
+
+    def _pieces(self, tape, closed_loop: bool, sample) -> list[tuple[int, Callable[[], None]]]:
+        """The forward pass as ``(first physics step, run)`` pieces, run in order: one per policy step with a closed
+        loop (the policy acts between them, outside the tape), else one. The first also zeroes ``_loss`` and does
+        the forward kinematics of the start state."""
         import newton
 
         cfg = self.cfg
-        self._loss.zero_()
-        state0 = self.states[0]
-        recording = tape if tape is not None else contextlib.nullcontext()
-        with recording:  # taped, so that the start state's gradient includes the first step's contact forces
-            newton.eval_fk(self.model, state0.joint_q, state0.joint_qd, state0)
-            # The solver bakes body masses into spatial inertias (at construction): re-derive them on the tape so
-            # that they follow the model's masses and their gradient reaches ``model.body_mass``.
-            self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
         if sample is None:
             sample = self._tracking_sampler(self._loss, per_world=False)
-        for k in range(cfg.steps):
-            segment = k // cfg.control_substeps
-            state_in, state_out = self.states[k], self.states[k + 1]
-            if policy is not None and segment > 0 and k % cfg.control_substeps == 0:
-                self._apply_policy(policy, segment, state_in)
-            if self._mass_buffers is not None:
-                for name, array in self._mass_buffers[k].items():
-                    setattr(self.solver, name, array)
-            contacts = self.contacts[k // cfg.collide_every]
-            if k % cfg.collide_every == 0:
-                self._collide(state_in, contacts)
-            with recording:
-                held = self.states[k - k % cfg.torque_hold]
-                self._step(state_in, state_out, self.controls[k], contacts, segment, collide=False, held=held,
-                           start=state0, tape=tape)
-                sample(k, state_out, segment)
-        return float(self._loss.numpy()[0])
+        recording = tape if tape is not None else contextlib.nullcontext()
+        state0 = self.states[0]
+
+        def run(first: int, end: int) -> None:
+            if first == 0:
+                self._loss.zero_()
+                with recording:  # taped, so that the start state's gradient includes the first step's contacts
+                    newton.eval_fk(self.model, state0.joint_q, state0.joint_qd, state0)
+                    # The solver bakes body masses into spatial inertias (at construction): re-derive them on the
+                    # tape so that they follow the model's masses and their gradient reaches ``model.body_mass``.
+                    self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
+            for k in range(first, end):
+                state_in, state_out = self.states[k], self.states[k + 1]
+                if self._mass_buffers is not None:
+                    for name, array in self._mass_buffers[k].items():
+                        setattr(self.solver, name, array)
+                contacts = self.contacts[k // cfg.collide_every]
+                if k % cfg.collide_every == 0:
+                    self._collide(state_in, contacts)
+                with recording:
+                    held = self.states[k - k % cfg.torque_hold]
+                    self._step(state_in, state_out, self.controls[k], contacts, k // cfg.control_substeps,
+                               collide=False, held=held, start=state0, tape=tape)
+                    sample(k, state_out, k // cfg.control_substeps)
+
+        every = cfg.control_substeps if closed_loop else cfg.steps
+        return [(first, functools.partial(run, first, min(first + every, cfg.steps)))
+                for first in range(0, cfg.steps, every)]
 
     def _tracking_sampler(self, loss: wp.array, per_world: bool):
         """The built-in tracking loss as a ``sample`` of :meth:`_forward`, into ``loss[0]`` or ``loss[w]``: the mean
