@@ -217,7 +217,8 @@ def learnable_comparison(env, updates: int) -> dict:
     rollout and a prior-free one), eager and replayed from CUDA graphs, and how far their gradients end apart.
 
     Both paths sample the same worlds from the same env state with the same (untrained) actor and a fresh schedule
-    each; ``first_update_s`` of the first path includes compiling the rollout's kernels. ``max_rel_grad_diff`` is
+    each; ``first_update_s`` of the first path includes compiling the rollout's kernels, ``second_update_s`` of the
+    graph path capturing its graphs, ``update_s`` is the mean of the later ones. ``max_rel_grad_diff`` is
     the largest |graph - eager| / |eager| of dL/dw over the updates.
     """
     import numpy as np
@@ -242,7 +243,9 @@ def learnable_comparison(env, updates: int) -> dict:
             _sync(env.model.device)
             times.append(time.perf_counter() - t)
             grads[mode].append(scalars["Learnable/dL_dw_g0"])
-        out[mode] = {"first_update_s": times[0], "update_s": sum(times[1:]) / max(len(times) - 1, 1),
+        # the second update of the graph path captures its graphs: the steady figure starts at the third
+        out[mode] = {"first_update_s": times[0], "second_update_s": times[1],
+                     "update_s": sum(times[2:]) / max(len(times) - 2, 1),
                      "replayed": updater.rollout.last_replayed, "worlds": updater.cfg.worlds,
                      "physics_steps": updater.rollout.cfg.steps}
     eager, graph = np.array(grads["eager"]), np.array(grads["graph"])
@@ -330,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
         result["updates"] = update_comparison(env, max(2, args.steps))
         result["policy_steps_per_s"] = raw
     elif args.mode == "learnable":
-        result["learnable"] = learnable_comparison(env, max(2, args.steps))
+        result["learnable"] = learnable_comparison(env, max(3, args.steps))
         result["policy_steps_per_s"] = raw
     else:
         env._reset_worlds(torch.ones(env.num_envs, dtype=torch.bool, device=env.torch_device))
