@@ -336,12 +336,17 @@ def test_graph_replay_equals_eager_calls(spec):
     eager, graph = calls(rollouts["eager"]), calls(rollouts["graph"])
     assert [replayed for _, replayed, _, _ in eager] == [False] * 10
     assert [replayed for _, replayed, _, _ in graph] == [False, True, True] * 3 + [False]
+    # Featherstone accumulates forces with float atomics: if two eager runs already differ, the replay must lie
+    # within ten times their spread (else it must equal them bit for bit)
     again = calls(rollouts["eager"])
-    deterministic = all(np.array_equal(a[2], b[2]) for a, b in zip(eager, again, strict=True))
-    for (kind, _, loss, grads), (_, _, graph_loss, graph_grads) in zip(eager, graph, strict=True):
+    for (kind, _, loss, grads), (_, _, graph_loss, graph_grads), (_, _, loss2, grads2) in zip(eager, graph, again,
+                                                                                           strict=True):
         assert np.all(np.isfinite(loss)), kind
-        compare = np.testing.assert_array_equal if deterministic else (
-            lambda a, b, err_msg: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-9, err_msg=err_msg))
-        compare(graph_loss, loss, err_msg=kind)
-        for name in grads:
-            compare(graph_grads[name], grads[name], err_msg=f"{kind}: {name}")
+        for name, value, replayed, repeated in [("loss", loss, graph_loss, loss2)] + [
+                (name, grads[name], graph_grads[name], grads2[name]) for name in grads]:
+            value, replayed, repeated = (np.asarray(x, np.float64) for x in (value, replayed, repeated))
+            spread = float(np.max(np.abs(repeated - value)))
+            if spread == 0.0:
+                np.testing.assert_array_equal(replayed, value, err_msg=f"{kind}: {name}")
+            else:
+                assert float(np.max(np.abs(replayed - value))) <= 10.0 * spread, (kind, name, spread)
