@@ -123,3 +123,38 @@ def test_robot_configs_carry_the_fitted_twin(robot):
     for name in FITTED:
         assert getattr(twin, name) == pytest.approx(report["after"]["figures"][name], rel=1e-5), name
     assert twin.match_training_step
+
+
+def test_drake_reference_flies_like_the_twin_and_round_trips_newton_states(spec):
+    """The Drake reference takes Newton's state layout (free-joint linear velocity at the base's centre of mass) and
+    at the twin's step follows the twin in the air: both integrate the same rigid-body dynamics (measured 7e-7 m of
+    base position and 2e-6 rad over 0.05 s; without the centre-of-mass conversion the base is 6.7e-4 m off)."""
+    from decap_diff.sim.diff import DiffCfg, DiffRollout
+    from verify.drake_sysid import DrakeRollout
+
+    drake = DrakeRollout(spec, SimCfg(device="cpu", world_count=2, dt=0.0005, decimation=40))
+    rng = np.random.default_rng(0)
+    joint_q = np.tile(initial_joint_q(spec, 1.0), (2, 1))
+    joint_qd = np.concatenate([np.tile([0.3, -0.2, 0.5], (2, 1)), rng.normal(0, 1, (2, 3)), rng.normal(0, 1, (2, 12))],
+                              axis=1)
+    drake.set_state(joint_q[0], joint_qd[0])
+    for value, read in zip((joint_q[0], joint_qd[0]), drake.state(), strict=True):
+        np.testing.assert_allclose(read, value, atol=1e-12)
+    q_ref = np.broadcast_to(spec.per_joint(spec.default_joint_pos), (3, 2, 12))
+    tau = rng.normal(0, 1.0, (3, 2, 12))
+    twin = DiffRollout(spec, DiffCfg(device="cpu", world_count=2, steps=100))
+    twin.loss(joint_q, joint_qd, q_ref, tau, 0.5)
+    flown = drake.rollout(joint_q, joint_qd, q_ref, tau, 0.5, 100)
+    expected = twin.joint_q_trajectory()
+    assert np.abs(flown[-1, :, :3] - joint_q[:, :3]).max() > 0.01  # the base flew
+    assert np.abs(flown[:, :, :3] - expected[:, :, :3]).max() < 1e-5
+    assert np.abs(flown[:, :, 7:] - expected[:, :, 7:]).max() < 1e-4
+    np.testing.assert_array_equal(drake.final_state()[0], flown[-1])
+
+
+def test_sysid_refuses_writing_a_drake_fit_into_the_training_config(capsys):
+    from decap_diff.sim.sysid import main
+
+    with pytest.raises(SystemExit):
+        main(["robot=go1", "--reference", "drake", "--write-config"])
+    assert "must match the training simulator" in capsys.readouterr().err

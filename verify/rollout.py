@@ -265,7 +265,7 @@ class _DropHalfSpaceWarning(logging.Filter):
         return "deformable contact" not in record.getMessage()
 
 
-def _quiet_half_space_warning() -> None:
+def quiet_half_space_warning() -> None:
     import pydrake.common  # noqa: F401  (routes Drake's log to the "drake" logger)
 
     drake_log = logging.getLogger("drake")
@@ -286,7 +286,7 @@ def build_rollout_plant(policy: DeployPolicy, controller: Controller, terrain: T
     """
     from verify.drake_plant import build_twin
 
-    _quiet_half_space_warning()
+    quiet_half_space_warning()
     spec = get_spec(policy.robot)
     effort = {j.name: j.effort for j in spec.actuated_joints}
     kp, kd = controller.gains

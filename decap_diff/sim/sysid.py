@@ -16,8 +16,9 @@ armature floor (``sim.min_armature``). This module
    differences of the same loss in MuJoCo-Warp (:func:`gradient_ratios`), before and after.
 
 Entry point: ``python -m decap_diff.sim.sysid robot=go1 [--worlds 16] [--json FILE] [--write-config]``: the
-before/after report as JSON; ``--write-config`` writes the fitted figures into ``conf/robot/<robot>.yaml`` as
-``train.learnable.twin`` (read by :class:`decap_diff.learnable.ScheduleUpdater`).
+before/after report as JSON; ``--reference drake`` fits to the Drake twin of ``verify/`` instead (a report only:
+the learnable schedule's twin must match the training simulator); ``--write-config`` writes the fitted figures into
+``conf/robot/<robot>.yaml`` as ``train.learnable.twin`` (read by :class:`decap_diff.learnable.ScheduleUpdater`).
 """
 
 from __future__ import annotations
@@ -59,6 +60,10 @@ BOUNDS: dict[str, tuple[float, float]] = {
 DEFAULT_FIXED: dict[str, float] = {"contact_kd": 0.0}
 """Figures held unless ``--fix`` names them: with contact damping (compression only, a kink standing feet cross many
 times) the fitted kd 200-225 N·s/m left the tape up to 54 % off the twin's own finite differences; at 0 within 1.5 %."""
+
+REFERENCES: tuple[str, ...] = ("mujoco", "drake")
+"""Simulators the twin can be fitted to (``--reference``): the training simulator, or verify/'s Drake twin
+(``verify.drake_sysid.DrakeRollout``, the same interface as :class:`TrainingSimRollout`)."""
 
 WEIGHTS: tuple[float, ...] = (1.0, 0.5, 0.1, 0.02)
 """Prior weights at which the twin is compared (the acceptance's)."""
@@ -452,10 +457,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
                         help=f"hold a figure at a value instead of fitting it (from {', '.join(FITTED)}); repeatable; "
                         f"default {DEFAULT_FIXED} (--fix contact_kd=nan fits it)")
+    parser.add_argument("--reference", default="mujoco", choices=REFERENCES,
+                        help="the simulator the twin is fitted to: mujoco (MuJoCo-Warp, the training simulator) or "
+                        "drake (the Drake twin of verify/, SAP point contact, at --drake-dt)")
+    parser.add_argument("--drake-dt", type=float, default=0.002,
+                        help="Drake step [s] with --reference drake (verify/'s default); a divisor of the policy step")
     parser.add_argument("--json", default="", help="also write the report to this file")
     parser.add_argument("--write-config", action="store_true",
                         help="write the fitted figures into conf/robot/<robot>.yaml (train.learnable.twin)")
     args = parser.parse_args(argv)
+    if args.write_config and args.reference != "mujoco":
+        parser.error("--write-config writes the learnable schedule's twin, which must match the training simulator: "
+                     "fit it with --reference mujoco")
     wp.config.log_level = wp.LOG_WARNING  # Warp reports module loads on stdout, which carries the JSON
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(message)s")
     start_time = time.perf_counter()
@@ -463,7 +476,16 @@ def main(argv: list[str] | None = None) -> int:
     cfg = _compose(args.overrides)
     spec = get_spec(cfg.env.robot)
     sim_cfg = dataclasses.replace(cfg.sim, device="cpu", world_count=args.worlds, graph=False)
-    sim = TrainingSimRollout(spec, sim_cfg)
+    if args.reference == "drake":
+        decimation = sim_cfg.control_dt / args.drake_dt
+        if abs(decimation - round(decimation)) > 1e-6 or round(decimation) < 1:
+            parser.error(f"--drake-dt {args.drake_dt}: must divide the policy step {sim_cfg.control_dt} s")
+        from verify.drake_sysid import DrakeRollout
+
+        sim_cfg = dataclasses.replace(sim_cfg, dt=args.drake_dt, decimation=round(decimation))
+        sim = DrakeRollout(spec, sim_cfg)
+    else:
+        sim = TrainingSimRollout(spec, sim_cfg)
     steps = int(round(args.horizon / args.dt))
     step_figures = training_step_figures(sim_cfg, args.dt)
     twin = DiffRollout(spec, DiffCfg(device="cpu", world_count=args.worlds, dt=args.dt, steps=steps,
@@ -513,7 +535,9 @@ def main(argv: list[str] | None = None) -> int:
     report = {
         "robot": spec.name,
         "device": "cpu",
-        "training_simulator": {"solver": "mujoco_warp", "dt": sim_cfg.dt, "decimation": sim_cfg.decimation,
+        "reference": args.reference,
+        "training_simulator": {"solver": {"mujoco": "mujoco_warp", "drake": "drake_sap_point_contact"}[args.reference],
+                               "dt": sim_cfg.dt, "decimation": sim_cfg.decimation,
                                "min_armature": sim_cfg.min_armature, "iterations": sim_cfg.iterations},
         "twin": {"solver": "featherstone", "dt": args.dt, "steps": steps, "horizon_s": args.horizon,
                  **step_figures},
