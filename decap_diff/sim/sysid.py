@@ -48,7 +48,9 @@ FITTED: tuple[str, ...] = ("contact_ke", "contact_kd", "contact_kf", "contact_mu
 BOUNDS: dict[str, tuple[float, float]] = {
     "contact_ke": (2.0e3, 2.0e5),  # [N/m]
     "contact_kd": (0.0, 400.0),  # [N·s/m]
-    "contact_kf": (50.0, 2000.0),  # [N·s/m]
+    # [N·s/m]: the explicit viscous friction of the tape is unstable above about 800 at dt 0.5 ms (Go1 on 16 Drake
+    # states, w = 1: tape dL/dw = central difference to 0.03 % at kf 700, 570x off at 900, 4e8x at 1257)
+    "contact_kf": (50.0, 700.0),
     "contact_mu": (0.3, 2.0),
     "armature_scale": (0.25, 4.0),
     "joint_damping": (0.0, 0.5),  # [N·m·s/rad]
