@@ -1,12 +1,12 @@
 """Open-loop DecAP rollouts in the Drake twin: the reference ``python -m decap_diff.sim.sysid --reference drake``
 fits the differentiable twin to (instead of MuJoCo-Warp, the training simulator).
 
-:class:`DrakeRollout` has the interface of :class:`decap_diff.sim.sysid.TrainingSimRollout`: states and inputs in
-Newton's layout, the DecAP law ``clamp(tau_policy + w (Kp (q_ref - q) - Kd qd), -effort, effort)`` evaluated once per
-Drake step from the state at its start (as the training simulator evaluates it once per 5 ms step), and the joint
-coordinates after every step. The plant is :func:`verify.drake_plant.build_twin`'s (SAP, point contact, flat
-ground) with its joint PD removed, so that the law above is the only actuation, and the training config's
-armature floor.
+:class:`DrakeRollout` is a :class:`decap_diff.sim.sysid.ReferenceRollout`, as the training simulator is: states and
+inputs in Newton's layout, the DecAP law ``clamp(tau_policy + w (Kp (q_ref - q) - Kd qd), -effort, effort)``
+evaluated once per Drake step from the state at its start (as the training simulator evaluates it once per 5 ms
+step), and the joint coordinates after every step. The plant is :func:`verify.drake_plant.build_twin`'s (SAP, point
+contact, flat ground) with its joint PD removed, so that the law above is the only actuation, and the training
+config's armature floor.
 
 State conventions: Newton's free joint has ``joint_q = [p_W (3), quaternion x y z w]`` of the base origin and
 ``joint_qd = [v_W of the base's centre of mass (3), omega_W (3)]``; Drake's floating base takes the pose and the
@@ -21,9 +21,10 @@ import numpy as np
 
 from decap_diff.robots.spec import RobotSpec
 from decap_diff.sim.model import FREE_COORDS, FREE_DOFS, SimCfg
+from decap_diff.sim.sysid import ReferenceRollout
 
 
-class DrakeRollout:
+class DrakeRollout(ReferenceRollout):
     """Open-loop DecAP rollouts of ``sim.world_count`` states, one after another, in one Drake plant.
 
     Args:
@@ -59,16 +60,6 @@ class DrakeRollout:
         self._effort = np.array([j.effort for j in spec.actuated_joints])
         self.simulator = Simulator(twin.diagram, self.context)
         self._final: tuple[np.ndarray, np.ndarray] | None = None
-
-    @property
-    def world_count(self) -> int:
-        """States per rollout W."""
-        return self.sim_cfg.world_count
-
-    @property
-    def dt(self) -> float:
-        """Drake step [s]."""
-        return self.sim_cfg.dt
 
     def set_state(self, joint_q: np.ndarray, joint_qd: np.ndarray) -> None:
         """One world's state in Newton's layout, shapes (7 + J,) and (6 + J,), into the plant."""

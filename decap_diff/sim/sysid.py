@@ -65,7 +65,7 @@ times) the fitted kd 200-225 N·s/m left the tape up to 54 % off the twin's own 
 
 REFERENCES: tuple[str, ...] = ("mujoco", "drake")
 """Simulators the twin can be fitted to (``--reference``): the training simulator, or verify/'s Drake twin
-(``verify.drake_sysid.DrakeRollout``, the same interface as :class:`TrainingSimRollout`)."""
+(``verify.drake_sysid.DrakeRollout``, a :class:`ReferenceRollout` as :class:`TrainingSimRollout` is)."""
 
 WEIGHTS: tuple[float, ...] = (1.0, 0.5, 0.1, 0.02)
 """Prior weights at which the twin is compared (the acceptance's)."""
@@ -94,7 +94,24 @@ class Scenario:
         return dataclasses.asdict(self)
 
 
-class TrainingSimRollout:
+class ReferenceRollout:
+    """What the twin is fitted to: open-loop DecAP rollouts of ``sim_cfg.world_count`` states at step ``sim_cfg.dt``
+    (``rollout(joint_q, joint_qd, q_ref, tau_policy, weight, steps)`` and ``final_state()``, Newton's layout)."""
+
+    sim_cfg: SimCfg
+
+    @property
+    def world_count(self) -> int:
+        """Worlds W."""
+        return self.sim_cfg.world_count
+
+    @property
+    def dt(self) -> float:
+        """Physics step [s]."""
+        return self.sim_cfg.dt
+
+
+class TrainingSimRollout(ReferenceRollout):
     """Open-loop DecAP rollouts in the training simulator (MuJoCo-Warp through a ``LeggedEnv``), no gradients.
 
     The environment supplies the model, the solver with its training settings and the states; this class sets the
@@ -128,16 +145,6 @@ class TrainingSimRollout:
         self._kd = wp.array(np.tile(spec.per_joint(spec.prior_kd), (W, 1)), dtype=float, device=self.device)
         self._offset = wp.zeros((W, J), dtype=float, device=self.device)
         self._weight = wp.zeros((W, 1), dtype=float, device=self.device)
-
-    @property
-    def world_count(self) -> int:
-        """Worlds W."""
-        return self.sim_cfg.world_count
-
-    @property
-    def dt(self) -> float:
-        """Physics step [s]."""
-        return self.sim_cfg.dt
 
     def rollout(self, joint_q, joint_qd, q_ref, tau_policy, weight: float, steps: int) -> np.ndarray:
         """Joint coordinates after each of ``steps`` physics steps, shape (steps + 1, W, 7 + J) (start first).
