@@ -37,15 +37,17 @@ Why these choices (DESIGN.md §3, "Differentiable physics"):
 - Worlds never interact (a ground shared by all; robots do not self-collide), so the prior's figures and the contact
   materials are held per world: one backward pass of the sum of the worlds' losses gives each world's gradient.
 
-Contact model (Featherstone uses Newton's soft penalty contact, per shape pair the mean of both shapes' materials;
-all shapes get the same values here). Defaults, chosen for a 13 kg Go1 at dt 0.0005 s and measured against central
-differences over 0.1 s of standing under the prior (2 worlds, 3 start states each):
+Contact model: Newton's soft penalty contact (per shape pair the mean of both shapes' materials; all shapes get the
+same values here), evaluated by :func:`penalty_contact_kernel` into the state's external wrench with a two-sided
+normal damper; the solver itself sees no contacts. Defaults, chosen for a 13 kg Go1 at dt 0.0005 s and measured
+against central differences over 0.1 s of standing under the prior (2 worlds, 3 start states each):
 
 - ``ke`` 2e4 N/m: about 1.6 mm static penetration per foot; 5e4 N/m agreed about as well (within 3 %).
-- ``kd`` 0 N·s/m: Newton damps contacts only while they compress (``min(v_n, 0)``), a kink that standing feet
-  cross many times per horizon; tape and finite differences then disagreed by up to 12 % at kd 10-20 and 16 %
-  at kd 50-200, against <= 1.5 % at kd 0. The stand itself barely changes (base height within 0.5 mm after 1 s):
-  the joints' PD and friction dissipate the energy.
+- ``kd`` 0 N·s/m. Newton's own damper acts only while a contact compresses (``kd min(v_n, 0)``), a kink standing
+  feet cross many times per horizon: tape and finite differences disagreed by up to 12 % at kd 10-20 and 16-54 %
+  at kd 50-225. The two-sided damper (``ke d + kd v_n``, clamped so that it never pulls) is smooth while a foot stays
+  down: dL/dw within 0.2 % of central differences at kd 225 (go1_decap's calibrated twin, w = 1 to 0.02); at kd 0
+  it reproduces Newton's contact to float round-off.
 - ``kf`` 500 N·s/m: viscous friction slope below the Coulomb limit (a foot creeps at 1 cm/s under 5 N of shear);
   kf 1000 made the explicit friction unstable at this dt (tape gradients 2-100x off).
 - ``mu``: the spec's friction (Go1: 1.0).
@@ -194,7 +196,8 @@ class DiffCfg:
             (default 40 = the env's 0.02 s policy period at dt 0.0005).
         solver: Name in :data:`GRADIENT_SOLVERS`.
         contact_ke: Contact normal stiffness [N/m].
-        contact_kd: Contact normal damping (compression only) [N·s/m]; nonzero values make gradients rough.
+        contact_kd: Contact normal damping [N·s/m], two-sided while the contact penetrates (the normal force
+            ``min(ke d + kd v_n, 0)`` never pulls; :func:`penalty_contact_kernel`).
         contact_kf: Viscous friction slope below the Coulomb limit [N·s/m].
         contact_mu: Coulomb friction coefficient; ``None`` takes the spec's.
         contact_gap: Contact detection gap added to every shape [m].
@@ -393,6 +396,101 @@ def public_body_force_kernel(
     force = -wp.spatial_top(f)
     x = wp.transform_get_translation(body_q_com[b]) - body_solve_origin[b]
     body_f[b] = wp.spatial_vector(force, -wp.spatial_bottom(f) - wp.cross(x, force))
+
+
+@wp.kernel
+def penalty_contact_kernel(
+    body_q: wp.array[wp.transform],
+    body_qd: wp.array[wp.spatial_vector],
+    body_com: wp.array[wp.vec3],
+    shape_ke: wp.array[float],
+    shape_kd: wp.array[float],
+    shape_kf: wp.array[float],
+    shape_mu: wp.array[float],
+    shape_body: wp.array[int],
+    contact_count: wp.array[int],
+    contact_point0: wp.array[wp.vec3],
+    contact_point1: wp.array[wp.vec3],
+    contact_normal: wp.array[wp.vec3],
+    contact_shape0: wp.array[int],
+    contact_shape1: wp.array[int],
+    contact_margin0: wp.array[float],
+    contact_margin1: wp.array[float],
+    body_f: wp.array[wp.spatial_vector],
+):
+    """Penalty contact with a two-sided normal damper, into the public body wrenches; launch dim (contact capacity,).
+
+    Newton's penalty contact (``eval_body_contact``, newton 1.8) except for the damper: per contact, the mean of the
+    two shapes' figures, penetration ``d < 0`` [m] along the normal, normal speed ``v_n`` [m/s], a normal force
+    ``min(ke d + kd v_n, 0)`` (it never pulls) instead of Newton's ``ke d + kd min(v_n, 0)``, and viscous friction
+    ``kf v_t`` capped at ``mu`` times the normal force. Newton's damper acts only while a contact compresses, a kink
+    standing feet cross many times per horizon; this one is smooth while a foot stays on the ground. Wrenches as
+    ``State.body_f``: force [N] and torque about the body's centre of mass [N·m], world frame.
+    """
+    tid = wp.tid()
+    if tid >= contact_count[0]:
+        return
+    shape_a = contact_shape0[tid]
+    shape_b = contact_shape1[tid]
+    if shape_a == shape_b:
+        return
+    ke = 0.0
+    kd = 0.0
+    kf = 0.0
+    mu = 0.0
+    count = 0.0
+    body_a = -1
+    body_b = -1
+    if shape_a >= 0:
+        ke += shape_ke[shape_a]
+        kd += shape_kd[shape_a]
+        kf += shape_kf[shape_a]
+        mu += shape_mu[shape_a]
+        count += 1.0
+        body_a = shape_body[shape_a]
+    if shape_b >= 0:
+        ke += shape_ke[shape_b]
+        kd += shape_kd[shape_b]
+        kf += shape_kf[shape_b]
+        mu += shape_mu[shape_b]
+        count += 1.0
+        body_b = shape_body[shape_b]
+    ke = ke / count
+    kd = kd / count
+    kf = kf / count
+    mu = mu / count
+    n = -contact_normal[tid]  # B to A, as Newton's kernel
+    x_a = contact_point0[tid]
+    x_b = contact_point1[tid]
+    r_a = wp.vec3(0.0)
+    r_b = wp.vec3(0.0)
+    v = wp.vec3(0.0)
+    if body_a >= 0:
+        x_a = wp.transform_point(body_q[body_a], x_a) - contact_margin0[tid] * n
+        r_a = x_a - wp.transform_point(body_q[body_a], body_com[body_a])
+        v += wp.spatial_top(body_qd[body_a]) + wp.cross(wp.spatial_bottom(body_qd[body_a]), r_a)
+    if body_b >= 0:
+        x_b = wp.transform_point(body_q[body_b], x_b) + contact_margin1[tid] * n
+        r_b = x_b - wp.transform_point(body_q[body_b], body_com[body_b])
+        v -= wp.spatial_top(body_qd[body_b]) + wp.cross(wp.spatial_bottom(body_qd[body_b]), r_b)
+    d = wp.dot(n, x_a - x_b)
+    if d >= 0.0:
+        return
+    vn = wp.dot(n, v)
+    vt = v - n * vn
+    fn = wp.min(ke * d + kd * vn, 0.0)
+    ft = wp.vec3(0.0)
+    limit = -mu * fn
+    if limit > 0.0 and kf > 0.0:
+        ft = kf * vt  # the viscous branch without normalising: its derivative at rest is kf, not singular
+        speed_sq = wp.dot(vt, vt)
+        if speed_sq * kf * kf > limit * limit:
+            ft = vt * (limit / wp.sqrt(speed_sq))
+    f = n * fn + ft
+    if body_a >= 0:
+        wp.atomic_sub(body_f, body_a, wp.spatial_vector(f, wp.cross(r_a, f)))
+    if body_b >= 0:
+        wp.atomic_add(body_f, body_b, wp.spatial_vector(f, wp.cross(r_b, f)))
 
 
 # --- rollout ----------------------------------------------------------------------------------------------------
@@ -1193,7 +1291,17 @@ class DiffRollout:
             outputs=[control.joint_f],
             device=self.device,
         )
-        self.solver.step(state_in, state_out, control, contacts, self.cfg.dt)
+        # The contact wrenches enter as the state's external wrench; the solver then sees no contacts
+        state_in.body_f.zero_()
+        model, c = self.model, contacts
+        wp.launch(penalty_contact_kernel, dim=c.rigid_contact_max,
+                  inputs=[state_in.body_q, state_in.body_qd, model.body_com, model.shape_material_ke,
+                          model.shape_material_kd, model.shape_material_kf, model.shape_material_mu, model.shape_body,
+                          c.rigid_contact_count, c.rigid_contact_point0, c.rigid_contact_point1,
+                          c.rigid_contact_normal, c.rigid_contact_shape0, c.rigid_contact_shape1,
+                          c.rigid_contact_margin0, c.rigid_contact_margin1],
+                  outputs=[state_in.body_f], device=self.device)
+        self.solver.step(state_in, state_out, control, None, self.cfg.dt)
         if tape is not None:
             # The step's eval_rigid_tau reads the external wrench (contact forces) from state_out.body_f_ext and
             # stores its solve-frame form over it. The backward pass replays that kernel with the stored value, so

@@ -59,10 +59,6 @@ BOUNDS: dict[str, tuple[float, float]] = {
 }
 """Search range per fitted figure."""
 
-DEFAULT_FIXED: dict[str, float] = {"contact_kd": 0.0}
-"""Figures held unless ``--fix`` names them: with contact damping (compression only, a kink standing feet cross many
-times) the fitted kd 200-225 N·s/m left the tape up to 54 % off the twin's own finite differences; at 0 within 1.5 %."""
-
 REFERENCES: tuple[str, ...] = ("mujoco", "drake")
 """Simulators the twin can be fitted to (``--reference``): the training simulator, or verify/'s Drake twin
 (``verify.drake_sysid.DrakeRollout``, a :class:`ReferenceRollout` as :class:`TrainingSimRollout` is)."""
@@ -465,7 +461,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--step", type=float, default=0.125, help="first search step, in units of each range")
     parser.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
                         help=f"hold a figure at a value instead of fitting it (from {', '.join(FITTED)}); repeatable; "
-                        f"default {DEFAULT_FIXED} (--fix contact_kd=nan fits it)")
+                        "e.g. --fix contact_kd=0")
     parser.add_argument("--reference", default="mujoco", choices=REFERENCES,
                         help="the simulator the twin is fitted to: mujoco (MuJoCo-Warp, the training simulator) or "
                         "drake (the Drake twin of verify/, SAP point contact, at --drake-dt)")
@@ -524,13 +520,12 @@ def main(argv: list[str] | None = None) -> int:
         return float(np.mean([fit_set.joint_rmse(w) for w in fit_weights]))
 
     fit_start = time.perf_counter()
-    fixed = dict(DEFAULT_FIXED)
+    fixed = {}
     for item in args.fix:
         name, _, value = item.partition("=")
         if name not in FITTED:
             parser.error(f"--fix {item}: {name!r} is not a fitted figure ({', '.join(FITTED)})")
         fixed[name] = float(value)
-    fixed = {name: value for name, value in fixed.items() if not math.isnan(value)}
     start.update(fixed)
     names = tuple(name for name in FITTED if name not in fixed)
     fitted, history = fit(lambda figures: objective(dict(figures, **fixed)), start, names=names, step=args.step,

@@ -5,10 +5,14 @@
 #      `bench train --rollout eager,graph` (ROOT/rollout_test.log, ROOT/bench_rollout.json); the same for the
 #      differentiable rollout's graphs: tests/test_diff.py's replay test and `bench learnable`
 #      (ROOT/learnable_test.log, ROOT/bench_learnable.json);
-#   2. the gait acceptance run (run.sh, to the end) with train.rollout=graph if that test passed, else eager;
-#   3. the packing benchmark (ROOT/packed.json), a prior=learnable torque stage from the same position policy
-#      (ROOT/learnable, with the differentiable rollout's graphs if their test passed) and the speed issue's stage
-#      table (ROOT/stages.json).
+#   2. `python -m decap_diff.train robot=go1` at its defaults (ROOT/main) with train.rollout=graph if that test
+#      passed, else eager; then a prior=learnable torque stage from the same position policy (ROOT/learnable, with
+#      the differentiable rollout's graphs if their test passed) and the speed issue's stage table (ROOT/stages.json);
+#   3. the rest of the gait acceptance run (run.sh: prior=none and the authors' CSV), the packing benchmark
+#      (ROOT/packed.json) and the stage table again with it.
+# Scarce GPU time goes to what the open issues need first: the graph checks, one default run, the learnable stage.
+# With FROM=DIR (a committed run's position_checkpoint.pt and imitation.npz), step 2 is instead an exponential and a
+# learnable torque stage from that position policy (ROOT/exponential, ROOT/learnable), and the lease ends there.
 # Everything appends to ROOT/lease.log; poll it from later calls (`tail ROOT/lease.log`) and copy ROOT back each
 # time, since a machine can be taken back at any moment (then carry ROOT to the next machine and start this again).
 #
@@ -36,18 +40,34 @@ gpu_check rollout tests/test_rollout.py graph_rollout_matches_eager train --devi
 gpu_check learnable tests/test_diff.py graph_replay_equals_eager learnable --device cuda --worlds 4096 --steps 10
 mode=eager
 [ -f "$root/rollout_ok" ] && mode=graph
-echo "lease: acceptance with train.rollout=$mode"
-bash "$(dirname "$0")/run.sh" "$root" train.rollout=$mode || { echo "lease: acceptance stopped"; exit 1; }
-[ -f "$root/packed.json" ] || python -m decap_diff.bench packed --runs 4 --root "$root/packed" \
-  --json "$root/packed.json" -- robot=go1 stage=torque position_policy="$root/main/position/checkpoint.pt" \
-  imitation="$root/main/imitation.npz" train.iterations=200 train.quality=false train.eval_steps=0 \
-  train.rollout=$mode || echo "lease: packed benchmark failed"
 learnable_graph=false
 [ -f "$root/learnable_ok" ] && learnable_graph=true
+echo "lease: train.rollout=$mode, train.learnable.graph=$learnable_graph"
+if [ -n "${FROM:-}" ]; then
+  # A short lease: FROM holds a committed position stage (position_checkpoint.pt, imitation.npz); an exponential
+  # and a learnable torque stage from it, one after the other, give the differentiable rollout's stage ratio.
+  for prior in exponential learnable; do
+    finished "$root/$prior" || run python -m decap_diff.train robot=go1 stage=torque prior=$prior \
+      imitation="$FROM/imitation.npz" position_policy="$FROM/position_checkpoint.pt" \
+      train.learnable.graph=$learnable_graph train.rollout=$mode "$(resume "$root/$prior")" \
+      hydra.run.dir="$root/$prior" || { echo "lease: $prior stage stopped"; exit 1; }
+  done
+  echo "lease: done (short) $(date -u +%FT%TZ)"
+  exit 0
+fi
+main=$root/main
+finished "$main" || run python -m decap_diff.train robot=go1 train.rollout=$mode "$(resume "$main")" \
+  hydra.run.dir="$main" || { echo "lease: default run stopped"; exit 1; }
 finished "$root/learnable" || run python -m decap_diff.train robot=go1 stage=torque prior=learnable \
-  imitation="$root/main/imitation.npz" position_policy="$root/main/position/checkpoint.pt" \
+  imitation="$main/imitation.npz" position_policy="$main/position/checkpoint.pt" \
   train.learnable.graph=$learnable_graph train.rollout=$mode "$(resume "$root/learnable")" \
   hydra.run.dir="$root/learnable" || { echo "lease: learnable stage stopped"; exit 1; }
-python benchmarks/stages.py --main "$root/main" --learnable "$root/learnable" --packed "$root/packed.json" \
-  --json "$root/stages.json"
+stage_table() { python benchmarks/stages.py --main "$main" --learnable "$root/learnable" "$@" --json "$root/stages.json"; }
+stage_table
+bash "$(dirname "$0")/run.sh" "$root" train.rollout=$mode || { echo "lease: acceptance stopped"; exit 1; }
+[ -f "$root/packed.json" ] || python -m decap_diff.bench packed --runs 4 --root "$root/packed" \
+  --json "$root/packed.json" -- robot=go1 stage=torque position_policy="$main/position/checkpoint.pt" \
+  imitation="$main/imitation.npz" train.iterations=200 train.quality=false train.eval_steps=0 \
+  train.rollout=$mode || echo "lease: packed benchmark failed"
+[ -f "$root/packed.json" ] && stage_table --packed "$root/packed.json"
 echo "lease: done $(date -u +%FT%TZ)"
