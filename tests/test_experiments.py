@@ -100,3 +100,31 @@ def test_gait_quality_runs_every_controller(curves, tmp_path):
         assert r["fell"] in ("True", "False")
         assert r["fall_time_s"] != "" if r["fell"] == "True" else r["duty_factor"] != ""
     assert (tmp_path / "results" / "gait_tiny.png").stat().st_size > 0
+
+
+def test_diff_stage_record(tmp_path):
+    # benchmarks/diff_stages.py on two hand-made torque runs and a bench record: 220 s / 200 s = 1.1 meets the
+    # 1.15x target; the graph path's 0.25 s update is the one reported since the learnable run used graphs
+    import importlib.util
+
+    import yaml
+
+    path = Path(__file__).parents[1] / "benchmarks" / "diff_stages.py"
+    spec = importlib.util.spec_from_file_location("diff_stages", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    for name, wall_s, graph in (("exponential", 200.0, False), ("learnable", 220.0, True)):
+        run = tmp_path / name
+        run.mkdir()
+        (run / "summary.json").write_text(json.dumps({"device": "NVIDIA H100", "git_commit": "abc", "world_count": 4096,
+                                                      "stages": {"torque": {"iterations": 1000, "wall_s": wall_s}}}))
+        (run / "config.yaml").write_text(yaml.safe_dump({"train": {"learnable": {"graph": graph}}}))
+    bench = tmp_path / "bench.json"
+    bench.write_text(json.dumps({"device": "NVIDIA H100", "learnable": {"eager": {"update_s": 2.0},
+                                                                         "graph": {"update_s": 0.25}}}))
+    record = module.diff_record(str(tmp_path / "exponential"), str(tmp_path / "learnable"), str(bench))
+    assert record["update_s"] == 0.25 and record["update_path"] == "graph"
+    assert record["stage_ratio"] == pytest.approx(1.1) and record["met"] == {"update_s": True, "stage_ratio": True}
+    bench.write_text(json.dumps({"device": "NVIDIA H200", "learnable": {}}))
+    with pytest.raises(SystemExit, match="different cards"):
+        module.diff_record(str(tmp_path / "exponential"), str(tmp_path / "learnable"), str(bench))
