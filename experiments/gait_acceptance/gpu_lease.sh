@@ -12,7 +12,8 @@
 #      (ROOT/packed.json) and the stage table again with it.
 # Scarce GPU time goes to what the open issues need first: the graph checks, one default run, the learnable stage.
 # With FROM=DIR (a committed run's position_checkpoint.pt and imitation.npz), step 2 is instead an exponential and a
-# learnable torque stage from that position policy (ROOT/exponential, ROOT/learnable), and the lease ends there.
+# learnable torque stage from that position policy (ROOT/exponential, ROOT/learnable), and the lease ends there;
+# with CHECKS_ONLY=1 it ends after step 1.
 # Everything appends to ROOT/lease.log; poll it from later calls (`tail ROOT/lease.log`) and copy ROOT back each
 # time, since a machine can be taken back at any moment (then carry ROOT to the next machine and start this again).
 #
@@ -38,6 +39,7 @@ gpu_check() {
 gpu_check rollout tests/test_rollout.py graph_rollout_matches_eager train --device cuda --worlds 4096 --steps 20 \
   --rollout eager,graph
 gpu_check learnable tests/test_diff.py graph_replay_equals_eager learnable --device cuda --worlds 4096 --steps 10
+[ -n "${CHECKS_ONLY:-}" ] && { echo "lease: done (checks only) $(date -u +%FT%TZ)"; exit 0; }
 mode=eager
 [ -f "$root/rollout_ok" ] && mode=graph
 learnable_graph=false
