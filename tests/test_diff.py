@@ -215,15 +215,17 @@ def test_random_directions_match_central_differences(spec):
     assert rollout.cfg.contact_ke == calibrated_twin_cfg("go1", 0.05).contact_ke  # the differences put it back
 
 
-@pytest.mark.parametrize(("v_normal", "v_slide", "force_x", "force_z"), [
-    (-0.1, 0.01, -5.0, 50.0),  # pressing in: spring 40 N + damper 10 N; sticking: kf * 0.01 m/s = 5 N
-    (0.1, 0.01, -5.0, 30.0),  # lifting off: the damper subtracts (Newton's compression-only one gave 40 N)
-    (0.5, 0.01, 0.0, 0.0),  # lifting fast: 40 - 50 N would pull; the contact lets go
-    (-0.1, 1.0, -50.0, 50.0),  # sliding: kf * 1 m/s = 500 N is past mu * 50 N
+@pytest.mark.parametrize(("depth", "v_normal", "v_slide", "force_x", "force_z"), [
+    (0.002, -0.1, 0.01, -5.0, 50.0),  # pressing in: spring 40 N + damper 10 N; sticking: kf * 0.01 m/s = 5 N
+    (0.002, 0.1, 0.01, -5.0, 30.0),  # lifting off: the damper subtracts (Newton's compression-only one gave 40 N)
+    (0.002, 0.5, 0.01, 0.0, 0.0),  # lifting fast: 40 - 50 N would pull; the contact lets go
+    (0.002, -0.1, 1.0, -50.0, 50.0),  # sliding: kf * 1 m/s = 500 N is past mu * 50 N
+    (0.0005, -1.0, 0.0, 0.0, 35.0),  # touching down: spring 10 N + a quarter of the damper's 100 N (0.5 of 2 mm)
+    (0.004, -0.1, 0.0, 0.0, 100.0),  # deeper: spring 80 N + twice the damper's 10 N
 ])
-def test_contact_kernel_by_hand(v_normal, v_slide, force_x, force_z):
-    # A sphere foot (radius 2 cm) 2 mm into the ground: ke 2e4 N/m, kd 100 N·s/m, kf 500 N·s/m, mu 1; both shapes
-    # carry the figures (the kernel takes their mean).
+def test_contact_kernel_by_hand(depth, v_normal, v_slide, force_x, force_z):
+    # A sphere foot (radius 2 cm) ``depth`` into the ground: ke 2e4 N/m, kd 100 N·s/m at 2 mm (in proportion to the
+    # depth), kf 500 N·s/m, mu 1; both shapes carry the figures (the kernel takes their mean).
     import warp as wp
 
     from decap_diff.sim.diff import penalty_contact_kernel
@@ -233,18 +235,18 @@ def test_contact_kernel_by_hand(v_normal, v_slide, force_x, force_z):
 
     body_f = wp.zeros(1, dtype=wp.spatial_vector, device="cpu")
     wp.launch(penalty_contact_kernel, dim=2, device="cpu", outputs=[body_f], inputs=[
-        array([wp.transform((0.0, 0.0, 0.018), wp.quat_identity())], wp.transform),
+        array([wp.transform((0.0, 0.0, 0.02 - depth), wp.quat_identity())], wp.transform),
         array([wp.spatial_vector(v_slide, 0.0, v_normal, 0.0, 0.0, 0.0)], wp.spatial_vector),
         array([(0.0, 0.0, 0.0)], wp.vec3),
         array([2e4, 2e4], float), array([100.0, 100.0], float), array([500.0, 500.0], float),
         array([1.0, 1.0], float), array([0, -1], int),
         array([1], int), array([(0.0, 0.0, 0.0)] * 2, wp.vec3), array([(0.0, 0.0, 0.0)] * 2, wp.vec3),
         array([(0.0, 0.0, -1.0)] * 2, wp.vec3),  # from the foot (shape 0) to the ground (shape 1)
-        array([0, 0], int), array([-1, -1], int), array([0.02, 0.02], float), array([0.0, 0.0], float),
+        array([0, 0], int), array([-1, -1], int), array([0.02, 0.02], float), array([0.0, 0.0], float), 0.002,
     ])  # capacity 2, count 1: the second thread must do nothing
     wrench = body_f.numpy()[0]
     np.testing.assert_allclose(wrench[:3], [force_x, 0.0, force_z], atol=1e-3)
-    # torque about the centre of mass: contact point 2 cm below it, (0, 0, -0.02) x force
+    # torque about the centre of mass: the contact point 2 cm below the sphere's centre, (0, 0, -0.02) x force
     np.testing.assert_allclose(wrench[3:], [0.0, -0.02 * force_x, 0.0], atol=1e-4)
 
 

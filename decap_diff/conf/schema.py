@@ -83,7 +83,7 @@ class TwinCfg:
 
     Attributes:
         contact_ke: Contact normal stiffness [N/m].
-        contact_kd: Contact normal damping [N·s/m] (two-sided while a contact penetrates).
+        contact_kd: Contact normal damping [N·s/m] at 4 mm of penetration, in proportion to it (Hunt-Crossley).
         contact_kf: Viscous friction slope below the Coulomb limit [N·s/m].
         contact_mu: Coulomb friction coefficient; ``None`` takes the spec's.
         armature_scale: Factor on every actuated joint's armature (after the ``sim.min_armature`` floor).

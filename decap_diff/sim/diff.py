@@ -38,16 +38,18 @@ Why these choices (DESIGN.md §3, "Differentiable physics"):
   materials are held per world: one backward pass of the sum of the worlds' losses gives each world's gradient.
 
 Contact model: Newton's soft penalty contact (per shape pair the mean of both shapes' materials; all shapes get the
-same values here), evaluated by :func:`penalty_contact_kernel` into the state's external wrench with a two-sided
+same values here), evaluated by :func:`penalty_contact_kernel` into the state's external wrench with a Hunt-Crossley
 normal damper; the solver itself sees no contacts. Defaults, chosen for a 13 kg Go1 at dt 0.0005 s and measured
 against central differences over 0.1 s of standing under the prior (2 worlds, 3 start states each):
 
 - ``ke`` 2e4 N/m: about 1.6 mm static penetration per foot; 5e4 N/m agreed about as well (within 3 %).
-- ``kd`` 0 N·s/m. Newton's own damper acts only while a contact compresses (``kd min(v_n, 0)``), a kink standing
-  feet cross many times per horizon: tape and finite differences disagreed by up to 12 % at kd 10-20 and 16-54 %
-  at kd 50-225. The two-sided damper (``ke d + kd v_n``, clamped so that it never pulls) is smooth while a foot stays
-  down: dL/dw within 0.2 % of central differences at kd 225 (go1_decap's calibrated twin, w = 1 to 0.02); at kd 0
-  it reproduces Newton's contact to float round-off.
+- ``kd`` 0 N·s/m (the calibrated twins fit it). Newton's own damper acts only while a contact compresses
+  (``kd min(v_n, 0)``), a kink standing feet cross many times per horizon: tape and finite differences disagreed by
+  up to 12 % at kd 10-20 and 16-54 % at kd 50-225. A two-sided damper ``ke d + kd v_n`` was smooth while standing
+  (dL/dw within 0.2 % at kd 225) but jumps at touchdown: dropped onto the ground, the start state's and torque
+  offset's gradients were 22-66 % off at kd 100. Damping in proportion to the penetration (``kd`` at
+  ``contact_damping_depth``) is continuous there too: 0.1-0.3 % on that drop; at kd 0 the kernel reproduces
+  Newton's contact to float round-off.
 - ``kf`` 500 N·s/m: viscous friction slope below the Coulomb limit (a foot creeps at 1 cm/s under 5 N of shear);
   kf 1000 made the explicit friction unstable at this dt (tape gradients 2-100x off).
 - ``mu``: the spec's friction (Go1: 1.0).
@@ -196,10 +198,13 @@ class DiffCfg:
             (default 40 = the env's 0.02 s policy period at dt 0.0005).
         solver: Name in :data:`GRADIENT_SOLVERS`.
         contact_ke: Contact normal stiffness [N/m].
-        contact_kd: Contact normal damping [N·s/m], two-sided while the contact penetrates (the normal force
-            ``min(ke d + kd v_n, 0)`` never pulls; :func:`penalty_contact_kernel`).
+        contact_kd: Contact normal damping [N·s/m] at ``contact_damping_depth`` of penetration, in proportion to it
+            elsewhere, two-sided (the normal force never pulls; :func:`penalty_contact_kernel`).
         contact_kf: Viscous friction slope below the Coulomb limit [N·s/m].
         contact_mu: Coulomb friction coefficient; ``None`` takes the spec's.
+        contact_damping_depth: Penetration [m] at which the contact damping is ``contact_kd``; it grows in
+            proportion to the penetration (Hunt-Crossley), so the normal force does not jump when a foot lands.
+            0.004 m is about a standing Go1's penetration at the calibrated stiffness.
         contact_gap: Contact detection gap added to every shape [m].
         contacts_per_world: Contact capacity per world.
         collide_every: Physics steps per collision pass (1: every step). A contact found once is re-evaluated
@@ -241,6 +246,7 @@ class DiffCfg:
     contact_kd: float = 0.0
     contact_kf: float = 500.0
     contact_mu: float | None = None
+    contact_damping_depth: float = 0.004
     contact_gap: float = 0.01
     contacts_per_world: int = 64
     collide_every: int = 1
@@ -280,6 +286,8 @@ class DiffCfg:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.steps % self.loss_every:
             raise ValueError(f"steps ({self.steps}) must be a multiple of loss_every ({self.loss_every})")
+        if not (math.isfinite(self.contact_damping_depth) and self.contact_damping_depth > 0.0):
+            raise ValueError(f"contact_damping_depth must be finite and > 0, got {self.contact_damping_depth}")
         for name in ("contact_ke", "contact_kd", "contact_kf", "contact_gap", "height_weight", "min_armature",
                      "armature_scale", "joint_friction", "position_lead"):
             value = getattr(self, name)
@@ -416,16 +424,19 @@ def penalty_contact_kernel(
     contact_shape1: wp.array[int],
     contact_margin0: wp.array[float],
     contact_margin1: wp.array[float],
+    damping_depth: float,
     body_f: wp.array[wp.spatial_vector],
 ):
-    """Penalty contact with a two-sided normal damper, into the public body wrenches; launch dim (contact capacity,).
+    """Penalty contact with a Hunt-Crossley normal damper, into the public body wrenches; launch dim (capacity,).
 
     Newton's penalty contact (``eval_body_contact``, newton 1.8) except for the damper: per contact, the mean of the
     two shapes' figures, penetration ``d < 0`` [m] along the normal, normal speed ``v_n`` [m/s], a normal force
-    ``min(ke d + kd v_n, 0)`` (it never pulls) instead of Newton's ``ke d + kd min(v_n, 0)``, and viscous friction
-    ``kf v_t`` capped at ``mu`` times the normal force. Newton's damper acts only while a contact compresses, a kink
-    standing feet cross many times per horizon; this one is smooth while a foot stays on the ground. Wrenches as
-    ``State.body_f``: force [N] and torque about the body's centre of mass [N·m], world frame.
+    ``min(ke d + kd (d / d0) v_n, 0)`` (it never pulls; ``d0 = -damping_depth``) instead of Newton's
+    ``ke d + kd min(v_n, 0)``, and viscous friction ``kf v_t`` capped at ``mu`` times the normal force. The damping
+    grows with the penetration (Hunt and Crossley 1975), ``kd`` at ``damping_depth`` [m]: the force is smooth while
+    a foot stays down and continuous as it lands. Newton's damper acts only while a contact compresses, a kink
+    standing feet cross many times per horizon, and jumps to ``kd v_n`` at touchdown. Wrenches as ``State.body_f``:
+    force [N] and torque about the body's centre of mass [N·m], world frame.
     """
     tid = wp.tid()
     if tid >= contact_count[0]:
@@ -478,7 +489,7 @@ def penalty_contact_kernel(
         return
     vn = wp.dot(n, v)
     vt = v - n * vn
-    fn = wp.min(ke * d + kd * vn, 0.0)
+    fn = wp.min(ke * d - kd * (d / damping_depth) * vn, 0.0)
     ft = wp.vec3(0.0)
     limit = -mu * fn
     if limit > 0.0 and kf > 0.0:
@@ -1299,7 +1310,7 @@ class DiffRollout:
                           model.shape_material_kd, model.shape_material_kf, model.shape_material_mu, model.shape_body,
                           c.rigid_contact_count, c.rigid_contact_point0, c.rigid_contact_point1,
                           c.rigid_contact_normal, c.rigid_contact_shape0, c.rigid_contact_shape1,
-                          c.rigid_contact_margin0, c.rigid_contact_margin1],
+                          c.rigid_contact_margin0, c.rigid_contact_margin1, cfg.contact_damping_depth],
                   outputs=[state_in.body_f], device=self.device)
         self.solver.step(state_in, state_out, control, None, self.cfg.dt)
         if tape is not None:
