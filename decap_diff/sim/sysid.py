@@ -118,14 +118,16 @@ class TrainingSimRollout(ReferenceRollout):
         spec: The robot.
         sim: The training simulator's settings (``dt``, ``decimation``, ``min_armature``, solver iterations);
             ``world_count`` and ``device`` are taken from here too (CPU, a few worlds).
+        torque_hold: Physics steps the DecAP torque is held after it is computed (1: every step, as in training).
     """
 
-    def __init__(self, spec: RobotSpec, sim: SimCfg) -> None:
+    def __init__(self, spec: RobotSpec, sim: SimCfg, torque_hold: int = 1) -> None:
         import warp as wp
 
         from decap_diff.sim.env import EnvCfg, LeggedEnv
 
         self.spec = spec
+        self.torque_hold = torque_hold
         self.sim_cfg = dataclasses.replace(sim, graph=False)
         self.env = LeggedEnv(EnvCfg(robot=spec.name, action_mode="torque"), self.sim_cfg)
         env, W, J = self.env, self.world_count, spec.dof_count
@@ -168,12 +170,12 @@ class TrainingSimRollout(ReferenceRollout):
         shape = (W, env.layout.coord_count)
         out = [state.joint_q.numpy().reshape(shape).copy()]
         for k in range(steps):
-            wp.launch(decap_torque_kernel, dim=(W, J),
-                      inputs=[state.joint_q, state.joint_qd, state.joint_qd, state.joint_qd, 0.0, self._q_index,
-                              self._qd_index,
-                              self._groups, k // self.sim_cfg.decimation, q_ref, tau_policy, self._weight, self._kp,
-                              self._kd, self._offset, self._limit, 0.0, 1.0],
-                      outputs=[env.control.joint_f], device=self.device)
+            if k % self.torque_hold == 0:
+                wp.launch(decap_torque_kernel, dim=(W, J),
+                          inputs=[state.joint_q, state.joint_qd, state.joint_qd, state.joint_qd, 0.0, self._q_index,
+                                  self._qd_index, self._groups, k // self.sim_cfg.decimation, q_ref, tau_policy,
+                                  self._weight, self._kp, self._kd, self._offset, self._limit, 0.0, 1.0],
+                          outputs=[env.control.joint_f], device=self.device)
             env.solver.step(state, scratch, env.control, None, self.dt)
             state, scratch = scratch, state
             out.append(state.joint_q.numpy().reshape(shape).copy())

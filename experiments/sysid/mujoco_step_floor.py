@@ -1,0 +1,71 @@
+"""How far MuJoCo-Warp's own 5 ms step lies from its converged motion: a floor for any twin that integrates finely.
+
+    python experiments/sysid/mujoco_step_floor.py robot=go1 [--fine-dt 0.0005] [--json FILE]
+
+The twin (``decap_diff.sim.sysid``) steps at 0.5 ms and is compared with MuJoCo-Warp at the training step (5 ms).
+This rolls MuJoCo-Warp itself from the held-out states of that comparison (16 worlds, seed 1, 0.1 s) at 5 ms and at
+``--fine-dt``, with the DecAP torque held over each 5 ms as the twin holds it, and reports the joint RMSE between
+the two at the 5 ms instants, per prior weight and per 10 ms: the part of the twin's error that is MuJoCo's time
+discretisation rather than a difference of models.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. robot=go1")
+    parser.add_argument("--fine-dt", type=float, default=0.0005, help="MuJoCo-Warp's fine step [s]")
+    parser.add_argument("--worlds", type=int, default=16)
+    parser.add_argument("--json", default="", help="also write the report here")
+    args = parser.parse_args(argv)
+
+    import warp as wp
+
+    from decap_diff.robots import get_spec
+    from decap_diff.sim.model import FREE_COORDS
+    from decap_diff.sim.sysid import WEIGHTS, TrainingSimRollout, _compose, training_states
+
+    wp.config.log_level = wp.LOG_WARNING
+    cfg = _compose(args.overrides)
+    spec = get_spec(cfg.env.robot)
+    coarse_cfg = dataclasses.replace(cfg.sim, device="cpu", world_count=args.worlds, graph=False)
+    ratio = round(coarse_cfg.dt / args.fine_dt)
+    if ratio < 2 or abs(ratio * args.fine_dt - coarse_cfg.dt) > 1e-9:
+        parser.error(f"--fine-dt {args.fine_dt}: must divide the training step {coarse_cfg.dt} s at least twice")
+    coarse = TrainingSimRollout(spec, coarse_cfg)
+    fine = TrainingSimRollout(spec, dataclasses.replace(coarse_cfg, dt=args.fine_dt,
+                                                        decimation=coarse_cfg.decimation * ratio), torque_hold=ratio)
+    scenario = training_states(coarse, 1, 0.1)  # the held-out states of decap_diff.sim.sysid
+    steps = round(0.1 / coarse_cfg.dt)
+    rows = []
+    for weight in WEIGHTS:
+        s = scenario
+        a = coarse.rollout(s.joint_q, s.joint_qd, s.q_ref, s.tau_policy, weight, steps)[1:, :, FREE_COORDS:]
+        b = fine.rollout(s.joint_q, s.joint_qd, s.q_ref, s.tau_policy, weight, steps * ratio)[ratio::ratio, :,
+                                                                                               FREE_COORDS:]
+        per_step = np.sqrt(np.mean((a - b) ** 2, axis=(1, 2)))
+        rows.append({"weight": weight, "joint_rmse_rad": float(np.sqrt(np.mean((a - b) ** 2))),
+                     "rmse_per_10ms_rad": [round(float(e), 5) for e in per_step[1::2]]})
+        print(f"w {weight:4.2f}: MuJoCo-Warp {coarse_cfg.dt * 1e3:g} ms vs {args.fine_dt * 1e3:g} ms joint RMSE "
+              f"{rows[-1]['joint_rmse_rad']:.4f} rad", file=sys.stderr)
+    report = {"robot": spec.name, "device": "cpu", "training_dt": coarse_cfg.dt, "fine_dt": args.fine_dt,
+              "torque_hold_s": coarse_cfg.dt, "states": {"worlds": args.worlds, "seed": 1, "horizon_s": 0.1},
+              "rows": rows}
+    text = json.dumps(report, indent=2)
+    if args.json:
+        Path(args.json).write_text(text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
