@@ -20,18 +20,16 @@ env:
     stages: [torque]    # the position stage (the teacher) trains on the nominal robot
 # --- calibrated twin: written by python -m decap_diff.sim.sysid, do not edit by hand ---
 # fitted to MuJoCo-Warp (16 states, 0.1 s; experiments/sysid/results/go1_cpu.json); held-out, w = 1, 0.5, 0.1, 0.02:
-# dL/dw twin/MuJoCo 1.01, 1.01, 0.95, 0.86, joint RMSE 0.0095, 0.0103, 0.0165, 0.0187 rad; contact_kd held at 0: at
-# the fitted kd 200-225 the tape was up to 54 % off the twin's own finite differences (experiments/sysid/README.md),
-# at kd 0 within 1.5 %
+# dL/dw twin/MuJoCo 0.99, 1.00, 0.94, 0.91, joint RMSE 0.0039, 0.0051, 0.0129, 0.0148 rad
 train:
   learnable:
     twin:
       contact_ke: 8433.93
-      contact_kd: 0
-      contact_kf: 157.88
+      contact_kd: 200
+      contact_kf: 424.741
       contact_mu: 0.788881
-      armature_scale: 1.41421
+      armature_scale: 1.18921
       joint_damping: 0
-      joint_friction: 0.16875
-      friction_velocity: 0.0359051
+      joint_friction: 0.2
+      friction_velocity: 0.18803
 # --- end of calibrated twin ---

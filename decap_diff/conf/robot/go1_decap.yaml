@@ -17,18 +17,16 @@ sim:
   min_armature: 0.005
 # --- calibrated twin: written by python -m decap_diff.sim.sysid, do not edit by hand ---
 # fitted to MuJoCo-Warp (16 states, 0.1 s; experiments/sysid/results/go1_decap_cpu.json); held-out, w = 1, 0.5, 0.1,
-# 0.02: dL/dw twin/MuJoCo 0.96, 1.02, 0.97, 0.92, joint RMSE 0.0110, 0.0126, 0.0179, 0.0209 rad; contact_kd held at 0:
-# at the fitted kd 200-225 the tape was up to 54 % off the twin's own finite differences
-# (experiments/sysid/README.md), at kd 0 within 1.5 %
+# 0.02: dL/dw twin/MuJoCo 0.97, 1.01, 0.99, 0.99, joint RMSE 0.0044, 0.0051, 0.0094, 0.0133 rad
 train:
   learnable:
     twin:
       contact_ke: 8433.93
-      contact_kd: 0
-      contact_kf: 157.88
-      contact_mu: 0.788881
-      armature_scale: 1.18921
+      contact_kd: 225
+      contact_kf: 360.157
+      contact_mu: 0.88819
+      armature_scale: 1
       joint_damping: 0
       joint_friction: 0
-      friction_velocity: 0.05
+      friction_velocity: 0.0359051
 # --- end of calibrated twin ---
