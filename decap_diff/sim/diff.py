@@ -110,7 +110,7 @@ INPUTS: tuple[str, ...] = ("tau_policy", "joint_q", "joint_qd")
 """Rollout inputs it can differentiate w.r.t. too: the policy's torque sequence, shape (S, W, J), and the start
 state, shapes (W, 7 + J) and (W, 6 + J)."""
 
-CONTACT_PARAMETERS: tuple[str, ...] = ("contact_ke", "contact_kf")
+CONTACT_PARAMETERS: tuple[str, ...] = ("contact_ke", "contact_kd", "contact_kf")
 """Contact figures it can differentiate w.r.t. (one value for every world; the gradient is a scalar)."""
 
 CONTACT_FIGURES: tuple[str, ...] = ("contact_ke", "contact_kd", "contact_kf", "contact_mu")
@@ -1636,7 +1636,8 @@ def random_direction_check(
     ``threshold``: a reference too rough to tell the threshold apart fails the check, and says so.
 
     ``e0 = rel_eps * max(max|p|, 1)`` in the parameter's unit, except ``joint_q`` (``rel_eps * 0.1`` rad; only the
-    joint angles move, the base pose and quaternion stay) and the contact figures (``rel_eps * p``).
+    joint angles move, the base pose and quaternion stay) and the contact figures (``rel_eps * p``; a figure at 0,
+    such as ``contact_kd`` of an uncalibrated twin, has no such step and is left out).
 
     Returns:
         A JSON-ready dict: ``loss``, ``noise`` (loss round-off, 1 sigma), per parameter ``tape_along``,
@@ -1656,8 +1657,9 @@ def random_direction_check(
         "joint_q": np.asarray(scenario["joint_q"], np.float64),
         "joint_qd": np.asarray(scenario.get("joint_qd", np.zeros((rollout.world_count, rollout.velocity_count))),
                                np.float64),
-        "contact_ke": rollout.cfg.contact_ke, "contact_kf": rollout.cfg.contact_kf,
+        **{name: getattr(rollout.cfg, name) for name in CONTACT_PARAMETERS},
     }
+    wrt = [name for name in wrt if name not in CONTACT_PARAMETERS or point[name] > 0.0]
     inputs = dict(base_inputs, tau_policy=point["tau_policy"], joint_qd=point["joint_qd"])
 
     def evaluate(name: str, value, taped: bool = False):
