@@ -430,9 +430,9 @@ def penalty_contact_kernel(
     """Penalty contact with a Hunt-Crossley normal damper, into the public body wrenches; launch dim (capacity,).
 
     Newton's penalty contact (``eval_body_contact``, newton 1.8) except for the damper: per contact, the mean of the
-    two shapes' figures, penetration ``d < 0`` [m] along the normal, normal speed ``v_n`` [m/s], a normal force
-    ``min(ke d + kd (d / d0) v_n, 0)`` (it never pulls; ``d0 = -damping_depth``) instead of Newton's
-    ``ke d + kd min(v_n, 0)``, and viscous friction ``kf v_t`` capped at ``mu`` times the normal force. The damping
+    two shapes' figures, penetration ``p = -d > 0`` [m], separating speed ``v_n`` [m/s], a push of
+    ``max(ke p - kd (p / damping_depth) v_n, 0)`` [N] (it never pulls) instead of Newton's ``ke p - kd min(v_n, 0)``,
+    and viscous friction ``kf v_t`` capped at ``mu`` times the push. The damping
     grows with the penetration (Hunt and Crossley 1975), ``kd`` at ``damping_depth`` [m]: the force is smooth while
     a foot stays down and continuous as it lands. Newton's damper acts only while a contact compresses, a kink
     standing feet cross many times per horizon, and jumps to ``kd v_n`` at touchdown. Wrenches as ``State.body_f``:
