@@ -144,7 +144,8 @@ class TrainingSimRollout(ReferenceRollout):
         self._offset = wp.zeros((W, J), dtype=float, device=self.device)
         self._weight = wp.zeros((W, 1), dtype=float, device=self.device)
 
-    def rollout(self, joint_q, joint_qd, q_ref, tau_policy, weight: float, steps: int) -> np.ndarray:
+    def rollout(self, joint_q, joint_qd, q_ref, tau_policy, weight: float, steps: int,
+                after_step: Callable[[], None] | None = None) -> np.ndarray:
         """Joint coordinates after each of ``steps`` physics steps, shape (steps + 1, W, 7 + J) (start first).
 
         Args:
@@ -152,6 +153,7 @@ class TrainingSimRollout(ReferenceRollout):
             q_ref, tau_policy: Per policy step (``decimation`` physics steps), shape (S, W, J) with
                 S >= steps / decimation.
             weight: Prior weight (one for all joints).
+            after_step: Called after every physics step (e.g. to read the solver's constraint forces).
         """
         import newton
         import warp as wp
@@ -179,6 +181,8 @@ class TrainingSimRollout(ReferenceRollout):
             env.solver.step(state, scratch, env.control, None, self.dt)
             state, scratch = scratch, state
             out.append(state.joint_q.numpy().reshape(shape).copy())
+            if after_step is not None:
+                after_step()
         return np.stack(out).astype(np.float64)
 
     def final_state(self) -> tuple[np.ndarray, np.ndarray]:
