@@ -13,23 +13,21 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import yaml
+
+sys.path.insert(0, str(Path(__file__).parent))
+from stages import _stage_s, _summary  # noqa: E402  (benchmarks/ is a folder of scripts)
 
 UPDATE_TARGET_S = 0.3  # one 8 x 100 update on an H100/H200
 STAGE_RATIO_TARGET = 1.15  # learnable stage / exponential stage
 
 
 def _torque_stage(run: str) -> tuple[dict, float]:
-    path = Path(run) / "summary.json"
-    if not path.exists():
-        raise SystemExit(f"error: {path}: no summary (not a finished run)")
-    summary = json.loads(path.read_text())
-    record = summary.get("stages", {}).get("torque")
-    if record is None or record.get("iterations") != 1000 or summary.get("world_count") != 4096:
-        raise SystemExit(f"error: {run}: no full torque stage (4096 worlds x 1000 iterations) in its summary")
-    return summary, record["wall_s"]
+    summary = _summary(run)
+    return summary, _stage_s(summary, "torque", run)
 
 
 def diff_record(exponential: str, learnable: str, bench: str) -> dict:

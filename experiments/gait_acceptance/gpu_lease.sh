@@ -12,7 +12,8 @@
 #      (ROOT/packed.json) and the stage table again with it.
 # Scarce GPU time goes to what the open issues need first: the graph checks, one default run, the learnable stage.
 # With FROM=DIR (a committed run's position_checkpoint.pt and imitation.npz), step 2 is instead an exponential and a
-# learnable torque stage from that position policy (ROOT/exponential, ROOT/learnable), and the lease ends there;
+# learnable torque stage from that position policy (ROOT/exponential, ROOT/learnable) and ROOT/diff.json
+# (benchmarks/diff_stages.py), and the lease ends there;
 # with CHECKS_ONLY=1 it ends after step 1.
 # Everything appends to ROOT/lease.log; poll it from later calls (`tail ROOT/lease.log`) and copy ROOT back each
 # time, since a machine can be taken back at any moment (then carry ROOT to the next machine and start this again).
@@ -45,25 +46,32 @@ mode=eager
 learnable_graph=false
 [ -f "$root/learnable_ok" ] && learnable_graph=true
 echo "lease: train.rollout=$mode, train.learnable.graph=$learnable_graph"
+# torque_stage DIR PRIOR POSITION_CHECKPOINT IMITATION: a torque stage from a trained position policy (resumed)
+torque_stage() {
+  finished "$1" || run python -m decap_diff.train robot=go1 stage=torque prior="$2" position_policy="$3" \
+    imitation="$4" train.learnable.graph=$learnable_graph train.rollout=$mode "$(resume "$1")" hydra.run.dir="$1" \
+    || { echo "lease: $2 stage stopped"; exit 1; }
+}
+# diff_record EXPONENTIAL_RUN: issue 17's speed record (ROOT/diff.json) against ROOT/learnable
+diff_record() {
+  python benchmarks/diff_stages.py --exponential "$1" --learnable "$root/learnable" \
+    --bench "$root/bench_learnable.json" --json "$root/diff.json" || echo "lease: no diff record"
+}
 if [ -n "${FROM:-}" ]; then
   # A short lease: FROM holds a committed position stage (position_checkpoint.pt, imitation.npz); an exponential
   # and a learnable torque stage from it, one after the other, give the differentiable rollout's stage ratio.
   for prior in exponential learnable; do
-    finished "$root/$prior" || run python -m decap_diff.train robot=go1 stage=torque prior=$prior \
-      imitation="$FROM/imitation.npz" position_policy="$FROM/position_checkpoint.pt" \
-      train.learnable.graph=$learnable_graph train.rollout=$mode "$(resume "$root/$prior")" \
-      hydra.run.dir="$root/$prior" || { echo "lease: $prior stage stopped"; exit 1; }
+    torque_stage "$root/$prior" $prior "$FROM/position_checkpoint.pt" "$FROM/imitation.npz"
   done
+  diff_record "$root/exponential"
   echo "lease: done (short) $(date -u +%FT%TZ)"
   exit 0
 fi
 main=$root/main
 finished "$main" || run python -m decap_diff.train robot=go1 train.rollout=$mode "$(resume "$main")" \
   hydra.run.dir="$main" || { echo "lease: default run stopped"; exit 1; }
-finished "$root/learnable" || run python -m decap_diff.train robot=go1 stage=torque prior=learnable \
-  imitation="$main/imitation.npz" position_policy="$main/position/checkpoint.pt" \
-  train.learnable.graph=$learnable_graph train.rollout=$mode "$(resume "$root/learnable")" \
-  hydra.run.dir="$root/learnable" || { echo "lease: learnable stage stopped"; exit 1; }
+torque_stage "$root/learnable" learnable "$main/position/checkpoint.pt" "$main/imitation.npz"
+diff_record "$main"
 stage_table() { python benchmarks/stages.py --main "$main" --learnable "$root/learnable" "$@" --json "$root/stages.json"; }
 stage_table
 bash "$(dirname "$0")/run.sh" "$root" train.rollout=$mode || { echo "lease: acceptance stopped"; exit 1; }
