@@ -1,0 +1,89 @@
+"""Does the twin's remaining error follow MuJoCo-Warp's contact softness? Refit the twin to a stiffer or softer MuJoCo.
+
+    python experiments/sysid/contact_softness_fit.py robot=go1 --time-constant 0.01 [--evaluations 40] [--json FILE]
+
+``decap_diff.sim.sysid`` leaves the go1 twin 0.013-0.015 rad off MuJoCo-Warp at weak priors (w <= 0.1), and
+``mujoco_sensitivity.py`` shows MuJoCo's own motion there moves 0.007-0.010 rad when its contact time constant is
+halved or doubled. This changes the training simulator's contact time constant (``geom_solref[0]``, 0.02 s in
+training; MuJoCo clamps it at two steps, 0.01 s), draws the fit and held-out states in that simulator as sysid does,
+starts from the robot's calibrated twin and refits it (same search, weights 1, 0.1, 0.02), and reports the held-out
+joint RMSE per weight before and after. If the penalty contact's misfit of MuJoCo's soft constraint is what remains,
+the refitted twin's error falls with a stiffer MuJoCo contact and grows with a softer one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+WEIGHTS = (1.0, 0.1, 0.02)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. robot=go1")
+    parser.add_argument("--time-constant", type=float, required=True, help="MuJoCo contact time constant [s]")
+    parser.add_argument("--evaluations", type=int, default=40, help="objective evaluations of the refit")
+    parser.add_argument("--json", default="", help="also write the report here")
+    args = parser.parse_args(argv)
+
+    import logging
+
+    import warp as wp
+
+    from decap_diff.robots import get_spec
+    from decap_diff.sim.diff import DiffRollout
+    from decap_diff.sim.sysid import (Comparison, TrainingSimRollout, _compose, calibrated_twin_cfg, fit,
+                                      training_states, twin_figures)
+
+    wp.config.log_level = wp.LOG_WARNING
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(message)s")
+    start_time = time.perf_counter()
+    cfg = _compose(args.overrides)
+    spec = get_spec(cfg.env.robot)
+    sim = TrainingSimRollout(spec, dataclasses.replace(cfg.sim, device="cpu", world_count=16, graph=False))
+    solref = sim.env.solver.mjw_model.geom_solref
+    changed = solref.numpy().copy()
+    training_time_constant = float(changed[..., 0].max())
+    changed[..., 0] = args.time_constant
+    solref.assign(changed)
+    twin = DiffRollout(spec, calibrated_twin_cfg(spec.name, 0.1, world_count=16))
+    fit_set = Comparison(twin, sim, training_states(sim, 0, 0.1))
+    held_out = Comparison(twin, sim, training_states(sim, 1, 0.1))
+
+    def rmse(comparison: Comparison) -> dict[str, float]:
+        return {str(w): round(comparison.joint_rmse(w), 5) for w in WEIGHTS}
+
+    start = twin_figures(twin.cfg)
+    before = rmse(held_out)
+    print(f"calibrated twin vs MuJoCo at time constant {args.time_constant:g} s: {before}", file=sys.stderr)
+
+    def objective(figures: dict[str, float]) -> float:
+        twin.set_figures(**figures)
+        return float(np.mean([fit_set.joint_rmse(w) for w in WEIGHTS]))
+
+    fitted, history = fit(objective, start, step=1 / 16, max_evaluations=args.evaluations)
+    twin.set_figures(**fitted)
+    after = rmse(held_out)
+    print(f"refitted: {after}", file=sys.stderr)
+    report = {"robot": spec.name, "device": "cpu", "mujoco_time_constant_s": args.time_constant,
+              "training_time_constant_s": training_time_constant,
+              "states": {"worlds": 16, "fit_seed": 0, "held_out_seed": 1, "horizon_s": 0.1},
+              "weights": list(WEIGHTS), "calibrated": {"figures": start, "held_out_joint_rmse_rad": before},
+              "refitted": {"figures": fitted, "held_out_joint_rmse_rad": after, "evaluations": len(history)},
+              "wall_s": time.perf_counter() - start_time}
+    text = json.dumps(report, indent=2)
+    if args.json:
+        Path(args.json).write_text(text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
