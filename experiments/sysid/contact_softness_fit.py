@@ -39,8 +39,15 @@ def main(argv: list[str] | None = None) -> int:
 
     from decap_diff.robots import get_spec
     from decap_diff.sim.diff import DiffRollout
-    from decap_diff.sim.sysid import (Comparison, TrainingSimRollout, _compose, calibrated_twin_cfg, fit,
-                                      training_states, twin_figures)
+    from decap_diff.sim.sysid import (
+        Comparison,
+        TrainingSimRollout,
+        _compose,
+        calibrated_twin_cfg,
+        fit,
+        training_states,
+        twin_figures,
+    )
 
     wp.config.log_level = wp.LOG_WARNING
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(message)s")
