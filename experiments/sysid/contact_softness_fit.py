@@ -1,6 +1,7 @@
 """Does the twin's remaining error follow MuJoCo-Warp's contact softness? Refit the twin to a stiffer or softer MuJoCo.
 
-    python experiments/sysid/contact_softness_fit.py robot=go1 --time-constant 0.01 [--evaluations 40] [--json FILE]
+    python experiments/sysid/contact_softness_fit.py robot=go1 --time-constant 0.01 \
+        [--impedance D] [--evaluations N] [--json FILE]
 
 ``decap_diff.sim.sysid`` leaves the go1 twin 0.013-0.015 rad off MuJoCo-Warp at weak priors (w <= 0.1), and
 ``mujoco_sensitivity.py`` shows MuJoCo's own motion there moves 0.007-0.010 rad when its contact time constant is
@@ -8,7 +9,10 @@ halved or doubled. This changes the training simulator's contact time constant (
 training; MuJoCo clamps it at two steps, 0.01 s), draws the fit and held-out states in that simulator as sysid does,
 starts from the robot's calibrated twin and refits it (same search, weights 1, 0.1, 0.02), and reports the held-out
 joint RMSE per weight before and after. If the penalty contact's misfit of MuJoCo's soft constraint is what remains,
-the refitted twin's error falls with a stiffer MuJoCo contact and grows with a softer one.
+the refitted twin's error falls with a stiffer MuJoCo contact and grows with a softer one. ``--impedance D`` also sets
+MuJoCo's contact impedance (``geom_solimp`` d0 and d_width) to D: a soft constraint of impedance d acts on a foot of
+effective mass m like a penalty plus an added mass ``m d / (1 - d)`` along the normal, which the twin lacks; at a
+lower d the penalty should fit better.
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. robot=go1")
     parser.add_argument("--time-constant", type=float, required=True, help="MuJoCo contact time constant [s]")
+    parser.add_argument("--impedance", type=float, default=None,
+                        help="MuJoCo contact impedance (solimp d0 = d_width; training 0.9-0.95); default unchanged")
     parser.add_argument("--evaluations", type=int, default=40, help="objective evaluations of the refit")
     parser.add_argument("--json", default="", help="also write the report here")
     args = parser.parse_args(argv)
@@ -60,6 +66,12 @@ def main(argv: list[str] | None = None) -> int:
     training_time_constant = float(changed[..., 0].max())
     changed[..., 0] = args.time_constant
     solref.assign(changed)
+    solimp = sim.env.solver.mjw_model.geom_solimp
+    training_impedance = [float(solimp.numpy()[..., i].max()) for i in (0, 1)]
+    if args.impedance is not None:
+        changed = solimp.numpy().copy()
+        changed[..., 0:2] = args.impedance
+        solimp.assign(changed)
     twin = DiffRollout(spec, calibrated_twin_cfg(spec.name, 0.1, world_count=16))
     fit_set = Comparison(twin, sim, training_states(sim, 0, 0.1))
     held_out = Comparison(twin, sim, training_states(sim, 1, 0.1))
@@ -69,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
 
     start = twin_figures(twin.cfg)
     before = rmse(held_out)
-    print(f"calibrated twin vs MuJoCo at time constant {args.time_constant:g} s: {before}", file=sys.stderr)
+    print(f"calibrated twin vs MuJoCo at time constant {args.time_constant:g} s, impedance {args.impedance}: {before}",
+          file=sys.stderr)
 
     def objective(figures: dict[str, float]) -> float:
         twin.set_figures(**figures)
@@ -81,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"refitted: {after}", file=sys.stderr)
     report = {"robot": spec.name, "device": "cpu", "mujoco_time_constant_s": args.time_constant,
               "training_time_constant_s": training_time_constant,
+              "mujoco_impedance": args.impedance or training_impedance, "training_impedance": training_impedance,
               "states": {"worlds": 16, "fit_seed": 0, "held_out_seed": 1, "horizon_s": 0.1},
               "weights": list(WEIGHTS), "calibrated": {"figures": start, "held_out_joint_rmse_rad": before},
               "refitted": {"figures": fitted, "held_out_joint_rmse_rad": after, "evaluations": len(history)},

@@ -1,6 +1,7 @@
 """How far MuJoCo-Warp's own 5 ms step lies from its converged motion: a floor for any twin that integrates finely.
 
-    python experiments/sysid/mujoco_step_floor.py robot=go1 [--fine-dt 0.0005] [--json FILE]
+    python experiments/sysid/mujoco_step_floor.py robot=go1 [--fine-dt 0.0005] [--json FILE] \
+        [--time-constant S] [--impedance D]
 
 The twin (``decap_diff.sim.sysid``) steps at 0.5 ms and is compared with MuJoCo-Warp at the training step (5 ms).
 This rolls MuJoCo-Warp itself from the held-out states of that comparison (16 worlds, seed 1, 0.1 s) at 5 ms and at
@@ -26,6 +27,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. robot=go1")
     parser.add_argument("--fine-dt", type=float, default=0.0005, help="MuJoCo-Warp's fine step [s]")
     parser.add_argument("--worlds", type=int, default=16)
+    parser.add_argument("--time-constant", type=float, default=None,
+                        help="MuJoCo contact time constant [s] (geom_solref[0]; training: 0.02); default unchanged")
+    parser.add_argument("--impedance", type=float, default=None,
+                        help="MuJoCo contact impedance (solimp d0 = d_width; training 0.9-0.95); default unchanged")
     parser.add_argument("--json", default="", help="also write the report here")
     args = parser.parse_args(argv)
 
@@ -45,6 +50,15 @@ def main(argv: list[str] | None = None) -> int:
     coarse = TrainingSimRollout(spec, coarse_cfg)
     fine = TrainingSimRollout(spec, dataclasses.replace(coarse_cfg, dt=args.fine_dt,
                                                         decimation=coarse_cfg.decimation * ratio), torque_hold=ratio)
+    for rollout in (coarse, fine):  # the contact settings of experiments/sysid/contact_softness_fit.py
+        model = rollout.env.solver.mjw_model
+        for field, columns, value in (("geom_solref", slice(0, 1), args.time_constant),
+                                      ("geom_solimp", slice(0, 2), args.impedance)):
+            if value is not None:
+                array = getattr(model, field)
+                changed = array.numpy().copy()
+                changed[..., columns] = value
+                array.assign(changed)
     scenario = training_states(coarse, 1, 0.1)  # the held-out states of decap_diff.sim.sysid
     steps = round(0.1 / coarse_cfg.dt)
     rows = []
@@ -65,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{rows[-1]['joint_rmse_rad']:.4f} rad, with the half-step lead "
               f"{rows[-1]['joint_rmse_with_lead_rad']:.4f}", file=sys.stderr)
     report = {"robot": spec.name, "device": "cpu", "training_dt": coarse_cfg.dt, "fine_dt": args.fine_dt,
+              "contact_time_constant": args.time_constant, "contact_impedance": args.impedance,
               "torque_hold_s": coarse_cfg.dt, "states": {"worlds": args.worlds, "seed": 1, "horizon_s": 0.1},
               "rows": rows}
     text = json.dumps(report, indent=2)
