@@ -66,6 +66,27 @@ def test_step_matched_twin_follows_the_training_simulator_in_the_air(spec, sim, 
     assert 0.8 < ratio < 1.25, ratio
 
 
+def test_set_contact_softens_the_ground_and_restores(sim):
+    # MuJoCo's soft contact holds a standing robot with a penetration of about (1 - d) g / (d k), k = 1/(d tc)²:
+    # 0.05 mm at a time constant of 0.01 s, 0.75 mm at 0.04 s, so the softer ground lets the base sit lower.
+    s = training_states(sim, seed=3, horizon_s=HORIZON, settle_s=0.2)
+
+    def final_height() -> np.ndarray:
+        return sim.rollout(s.joint_q, s.joint_qd, s.q_ref, np.zeros_like(s.tau_policy), 1.0, 8)[-1, :, 2]
+
+    reference = final_height()
+    before = sim.set_contact(time_constant=0.01)
+    try:
+        assert before["time_constant"] == pytest.approx(0.02) and before["impedance"] == pytest.approx((0.9, 0.95))
+        stiff = final_height()
+        sim.set_contact(time_constant=0.04, impedance=0.9)
+        soft = final_height()
+    finally:
+        sim.set_contact(**before)
+    assert np.all(stiff - soft > 2e-4), (stiff, soft)
+    np.testing.assert_array_equal(final_height(), reference)  # the training settings are back
+
+
 def test_comparison_refuses_a_twin_sampled_off_the_training_step(spec, sim):
     from decap_diff.sim.diff import DiffCfg, DiffRollout
 

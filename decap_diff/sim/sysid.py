@@ -185,6 +185,32 @@ class TrainingSimRollout(ReferenceRollout):
                 after_step()
         return np.stack(out).astype(np.float64)
 
+    def set_contact(self, time_constant: float | None = None,
+                    impedance: float | tuple[float, float] | None = None) -> dict:
+        """Change MuJoCo's contact softness (every geom alike) for the following rollouts; ``None`` keeps a figure.
+
+        Args:
+            time_constant: Contact time constant [s] (``geom_solref[0]``; training 0.02, MuJoCo clamps it at two steps).
+            impedance: Contact impedance: d for both ends of ``geom_solimp``'s ramp, or ``(d0, d_width)`` (training
+                0.9, 0.95).
+
+        Returns:
+            The settings before the change, such that ``set_contact(**before)`` restores them.
+        """
+        model = self.env.solver.mjw_model
+        solref, solimp = model.geom_solref.numpy(), model.geom_solimp.numpy()
+        before = {"time_constant": float(solref[..., 0].max()),
+                  "impedance": (float(solimp[..., 0].max()), float(solimp[..., 1].max()))}
+        if time_constant is not None:
+            solref = solref.copy()
+            solref[..., 0] = time_constant
+            model.geom_solref.assign(solref)
+        if impedance is not None:
+            solimp = solimp.copy()
+            solimp[..., 0:2] = impedance
+            model.geom_solimp.assign(solimp)
+        return before
+
     def final_state(self) -> tuple[np.ndarray, np.ndarray]:
         """``(joint_q, joint_qd)`` after the latest :meth:`rollout` of an even number of steps, float64."""
         env = self.env

@@ -11,8 +11,8 @@ starts from the robot's calibrated twin and refits it (same search, weights 1, 0
 joint RMSE per weight before and after. If the penalty contact's misfit of MuJoCo's soft constraint is what remains,
 the refitted twin's error falls with a stiffer MuJoCo contact and grows with a softer one. ``--impedance D`` also sets
 MuJoCo's contact impedance (``geom_solimp`` d0 and d_width) to D: a soft constraint of impedance d acts on a foot of
-effective mass m like a penalty plus an added mass ``m d / (1 - d)`` along the normal, which the twin lacks; at a
-lower d the penalty should fit better.
+effective mass m like a penalty plus an added mass ``m d / (1 - d)`` along the normal, which the twin lacks: if that
+were the rest, the penalty would fit a lower d better (``experiments/sysid/README.md`` has the outcome: it does not).
 """
 
 from __future__ import annotations
@@ -61,17 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = _compose(args.overrides)
     spec = get_spec(cfg.env.robot)
     sim = TrainingSimRollout(spec, dataclasses.replace(cfg.sim, device="cpu", world_count=16, graph=False))
-    solref = sim.env.solver.mjw_model.geom_solref
-    changed = solref.numpy().copy()
-    training_time_constant = float(changed[..., 0].max())
-    changed[..., 0] = args.time_constant
-    solref.assign(changed)
-    solimp = sim.env.solver.mjw_model.geom_solimp
-    training_impedance = [float(solimp.numpy()[..., i].max()) for i in (0, 1)]
-    if args.impedance is not None:
-        changed = solimp.numpy().copy()
-        changed[..., 0:2] = args.impedance
-        solimp.assign(changed)
+    training = sim.set_contact(args.time_constant, args.impedance)
     twin = DiffRollout(spec, calibrated_twin_cfg(spec.name, 0.1, world_count=16))
     fit_set = Comparison(twin, sim, training_states(sim, 0, 0.1))
     held_out = Comparison(twin, sim, training_states(sim, 1, 0.1))
@@ -93,8 +83,8 @@ def main(argv: list[str] | None = None) -> int:
     after = rmse(held_out)
     print(f"refitted: {after}", file=sys.stderr)
     report = {"robot": spec.name, "device": "cpu", "mujoco_time_constant_s": args.time_constant,
-              "training_time_constant_s": training_time_constant,
-              "mujoco_impedance": args.impedance or training_impedance, "training_impedance": training_impedance,
+              "training_time_constant_s": training["time_constant"],
+              "mujoco_impedance": args.impedance, "training_impedance": training["impedance"],
               "states": {"worlds": 16, "fit_seed": 0, "held_out_seed": 1, "horizon_s": 0.1},
               "weights": list(WEIGHTS), "calibrated": {"figures": start, "held_out_joint_rmse_rad": before},
               "refitted": {"figures": fitted, "held_out_joint_rmse_rad": after, "evaluations": len(history)},

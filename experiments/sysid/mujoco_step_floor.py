@@ -51,14 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     fine = TrainingSimRollout(spec, dataclasses.replace(coarse_cfg, dt=args.fine_dt,
                                                         decimation=coarse_cfg.decimation * ratio), torque_hold=ratio)
     for rollout in (coarse, fine):  # the contact settings of experiments/sysid/contact_softness_fit.py
-        model = rollout.env.solver.mjw_model
-        for field, columns, value in (("geom_solref", slice(0, 1), args.time_constant),
-                                      ("geom_solimp", slice(0, 2), args.impedance)):
-            if value is not None:
-                array = getattr(model, field)
-                changed = array.numpy().copy()
-                changed[..., columns] = value
-                array.assign(changed)
+        rollout.set_contact(args.time_constant, args.impedance)
     scenario = training_states(coarse, 1, 0.1)  # the held-out states of decap_diff.sim.sysid
     steps = round(0.1 / coarse_cfg.dt)
     rows = []
