@@ -186,21 +186,30 @@ class TrainingSimRollout(ReferenceRollout):
         return np.stack(out).astype(np.float64)
 
     def set_contact(self, time_constant: float | None = None,
-                    impedance: float | tuple[float, float] | None = None) -> dict:
-        """Change MuJoCo's contact softness (every geom alike) for the following rollouts; ``None`` keeps a figure.
+                    impedance: float | tuple[float, float] | None = None, cone: str | None = None) -> dict:
+        """Change MuJoCo's contact model (every geom alike) for the following rollouts; ``None`` keeps a setting.
 
         Args:
             time_constant: Contact time constant [s] (``geom_solref[0]``; training 0.02, MuJoCo clamps it at two steps).
             impedance: Contact impedance: d for both ends of ``geom_solimp``'s ramp, or ``(d0, d_width)`` (training
                 0.9, 0.95).
+            cone: Friction cone, ``"pyramidal"`` (training) or ``"elliptic"``.
 
         Returns:
             The settings before the change, such that ``set_contact(**before)`` restores them.
         """
+        import mujoco_warp
+
         model = self.env.solver.mjw_model
         solref, solimp = model.geom_solref.numpy(), model.geom_solimp.numpy()
+        cones = {"pyramidal": int(mujoco_warp.ConeType.PYRAMIDAL), "elliptic": int(mujoco_warp.ConeType.ELLIPTIC)}
         before = {"time_constant": float(solref[..., 0].max()),
-                  "impedance": (float(solimp[..., 0].max()), float(solimp[..., 1].max()))}
+                  "impedance": (float(solimp[..., 0].max()), float(solimp[..., 1].max())),
+                  "cone": next(name for name, value in cones.items() if value == int(model.opt.cone))}
+        if cone is not None:
+            if cone not in cones:
+                raise ValueError(f"cone must be one of {', '.join(cones)}, got {cone!r}")
+            model.opt.cone = cones[cone]
         if time_constant is not None:
             solref = solref.copy()
             solref[..., 0] = time_constant

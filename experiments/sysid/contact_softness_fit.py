@@ -1,7 +1,7 @@
 """Does the twin's remaining error follow MuJoCo-Warp's contact softness? Refit the twin to a stiffer or softer MuJoCo.
 
     python experiments/sysid/contact_softness_fit.py robot=go1 --time-constant 0.01 \
-        [--impedance D] [--evaluations N] [--json FILE]
+        [--impedance D] [--cone elliptic] [--evaluations N] [--json FILE]
 
 ``decap_diff.sim.sysid`` leaves the go1 twin 0.013-0.015 rad off MuJoCo-Warp at weak priors (w <= 0.1), and
 ``mujoco_sensitivity.py`` shows MuJoCo's own motion there moves 0.007-0.010 rad when its contact time constant is
@@ -13,6 +13,8 @@ the refitted twin's error falls with a stiffer MuJoCo contact and grows with a s
 MuJoCo's contact impedance (``geom_solimp`` d0 and d_width) to D: a soft constraint of impedance d acts on a foot of
 effective mass m like a penalty plus an added mass ``m d / (1 - d)`` along the normal, which the twin lacks: if that
 were the rest, the penalty would fit a lower d better (``experiments/sysid/README.md`` has the outcome: it does not).
+``--cone elliptic`` gives MuJoCo an elliptic friction cone, isotropic like the twin's capped friction, instead of
+training's four-sided pyramid.
 """
 
 from __future__ import annotations
@@ -35,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--time-constant", type=float, required=True, help="MuJoCo contact time constant [s]")
     parser.add_argument("--impedance", type=float, default=None,
                         help="MuJoCo contact impedance (solimp d0 = d_width; training 0.9-0.95); default unchanged")
+    parser.add_argument("--cone", choices=("pyramidal", "elliptic"), default=None,
+                        help="MuJoCo friction cone (training: pyramidal); default unchanged")
     parser.add_argument("--evaluations", type=int, default=40, help="objective evaluations of the refit")
     parser.add_argument("--json", default="", help="also write the report here")
     args = parser.parse_args(argv)
@@ -61,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = _compose(args.overrides)
     spec = get_spec(cfg.env.robot)
     sim = TrainingSimRollout(spec, dataclasses.replace(cfg.sim, device="cpu", world_count=16, graph=False))
-    training = sim.set_contact(args.time_constant, args.impedance)
+    training = sim.set_contact(args.time_constant, args.impedance, args.cone)
     twin = DiffRollout(spec, calibrated_twin_cfg(spec.name, 0.1, world_count=16))
     fit_set = Comparison(twin, sim, training_states(sim, 0, 0.1))
     held_out = Comparison(twin, sim, training_states(sim, 1, 0.1))
@@ -71,8 +75,8 @@ def main(argv: list[str] | None = None) -> int:
 
     start = twin_figures(twin.cfg)
     before = rmse(held_out)
-    print(f"calibrated twin vs MuJoCo at time constant {args.time_constant:g} s, impedance {args.impedance}: {before}",
-          file=sys.stderr)
+    print(f"calibrated twin vs MuJoCo at time constant {args.time_constant:g} s, impedance {args.impedance}, cone "
+          f"{args.cone}: {before}", file=sys.stderr)
 
     def objective(figures: dict[str, float]) -> float:
         twin.set_figures(**figures)
@@ -85,6 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     report = {"robot": spec.name, "device": "cpu", "mujoco_time_constant_s": args.time_constant,
               "training_time_constant_s": training["time_constant"],
               "mujoco_impedance": args.impedance, "training_impedance": training["impedance"],
+              "mujoco_cone": args.cone or training["cone"], "training_cone": training["cone"],
               "states": {"worlds": 16, "fit_seed": 0, "held_out_seed": 1, "horizon_s": 0.1},
               "weights": list(WEIGHTS), "calibrated": {"figures": start, "held_out_joint_rmse_rad": before},
               "refitted": {"figures": fitted, "held_out_joint_rmse_rad": after, "evaluations": len(history)},
