@@ -1,7 +1,7 @@
 """Does the twin's remaining error follow MuJoCo-Warp's contact softness? Refit the twin to a stiffer or softer MuJoCo.
 
     python experiments/sysid/contact_softness_fit.py robot=go1 --time-constant 0.01 \
-        [--impedance D] [--cone elliptic] [--evaluations N] [--json FILE]
+        [--impedance D] [--cone elliptic] [--twin-dt S --kf-max KF] [--evaluations N] [--json FILE]
 
 ``decap_diff.sim.sysid`` leaves the go1 twin 0.013-0.015 rad off MuJoCo-Warp at weak priors (w <= 0.1), and
 ``mujoco_sensitivity.py`` shows MuJoCo's own motion there moves 0.007-0.010 rad when its contact time constant is
@@ -39,6 +39,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="MuJoCo contact impedance (solimp d0 = d_width; training 0.9-0.95); default unchanged")
     parser.add_argument("--cone", choices=("pyramidal", "elliptic"), default=None,
                         help="MuJoCo friction cone (training: pyramidal); default unchanged")
+    parser.add_argument("--twin-dt", type=float, default=0.0005, help="the twin's physics step [s]")
+    parser.add_argument("--kf-max", type=float, default=None,
+                        help="upper bound of the twin's contact_kf in the refit [N·s/m] (sysid's: 700, the explicit "
+                        "friction's stability limit at 0.5 ms)")
     parser.add_argument("--evaluations", type=int, default=40, help="objective evaluations of the refit")
     parser.add_argument("--json", default="", help="also write the report here")
     args = parser.parse_args(argv)
@@ -50,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     from decap_diff.robots import get_spec
     from decap_diff.sim.diff import DiffRollout
     from decap_diff.sim.sysid import (
+        BOUNDS,
         Comparison,
         TrainingSimRollout,
         _compose,
@@ -66,7 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     spec = get_spec(cfg.env.robot)
     sim = TrainingSimRollout(spec, dataclasses.replace(cfg.sim, device="cpu", world_count=16, graph=False))
     training = sim.set_contact(args.time_constant, args.impedance, args.cone)
-    twin = DiffRollout(spec, calibrated_twin_cfg(spec.name, 0.1, world_count=16))
+    if args.kf_max is not None:
+        BOUNDS["contact_kf"] = (BOUNDS["contact_kf"][0], args.kf_max)
+    twin = DiffRollout(spec, calibrated_twin_cfg(spec.name, 0.1, world_count=16, dt=args.twin_dt))
     fit_set = Comparison(twin, sim, training_states(sim, 0, 0.1))
     held_out = Comparison(twin, sim, training_states(sim, 1, 0.1))
 
@@ -90,6 +97,7 @@ def main(argv: list[str] | None = None) -> int:
               "training_time_constant_s": training["time_constant"],
               "mujoco_impedance": args.impedance, "training_impedance": training["impedance"],
               "mujoco_cone": args.cone or training["cone"], "training_cone": training["cone"],
+              "twin_dt": args.twin_dt, "kf_bound": BOUNDS["contact_kf"],
               "states": {"worlds": 16, "fit_seed": 0, "held_out_seed": 1, "horizon_s": 0.1},
               "weights": list(WEIGHTS), "calibrated": {"figures": start, "held_out_joint_rmse_rad": before},
               "refitted": {"figures": fitted, "held_out_joint_rmse_rad": after, "evaluations": len(history)},
