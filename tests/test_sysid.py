@@ -67,8 +67,9 @@ def test_step_matched_twin_follows_the_training_simulator_in_the_air(spec, sim, 
 
 
 def test_set_contact_softens_the_ground_and_restores(sim):
-    # MuJoCo's soft contact holds a standing robot with a penetration of about (1 - d) g / (d k), k = 1/(d tc)²:
-    # 0.05 mm at a time constant of 0.01 s, 0.75 mm at 0.04 s, so the softer ground lets the base sit lower.
+    # MuJoCo's soft contact holds a foot of effective mass m like a spring of about m d k / (1 - d), k = 1/(d tc)²:
+    # four times softer at twice the time constant, so the base sits lower on softer ground (measured: 2.5 mm lower
+    # at 0.04 s than at 0.01 s after 40 ms from the same states).
     s = training_states(sim, seed=3, horizon_s=HORIZON, settle_s=0.2)
 
     def final_height() -> np.ndarray:
@@ -83,7 +84,7 @@ def test_set_contact_softens_the_ground_and_restores(sim):
         soft = final_height()
     finally:
         sim.set_contact(**before)
-    assert np.all(stiff - soft > 2e-4), (stiff, soft)
+    assert np.all(stiff - soft > 1e-3), (stiff, soft)
     np.testing.assert_array_equal(final_height(), reference)  # the training settings are back
 
 
