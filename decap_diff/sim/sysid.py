@@ -436,6 +436,29 @@ def _compose(overrides: Sequence[str]):
         return OmegaConf.to_object(compose("config", overrides=list(overrides)))
 
 
+def cpu_training_sim(overrides: Sequence[str], world_count: int = 16) -> tuple[RobotSpec, TrainingSimRollout]:
+    """The robot and its training simulator on the CPU for Hydra ``overrides``, as sysid compares them (for the
+    experiments under ``experiments/sysid/``; their held-out states are ``training_states(sim, 1, 0.1)``)."""
+    import warp as wp
+
+    from decap_diff.robots import get_spec
+
+    wp.config.log_level = wp.LOG_WARNING  # Warp reports module loads on stdout, which carries the JSON
+    cfg = _compose(overrides)
+    spec = get_spec(cfg.env.robot)
+    return spec, TrainingSimRollout(spec, dataclasses.replace(cfg.sim, device="cpu", world_count=world_count,
+                                                              graph=False))
+
+
+def emit_report(report: dict, path: str = "") -> None:
+    """Print a JSON report on stdout and, with a ``path``, write it there too."""
+    text = json.dumps(report, indent=2)
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(text + "\n")
+    print(text)
+
+
 def _evaluate(comparison: Comparison, weights: Sequence[float]) -> dict:
     rows = []
     for w in weights:
@@ -600,11 +623,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     report["passed"] = bool(after["max_joint_rmse_rad"] < 0.01 and all(
         0.8 <= r["ratio"] <= 1.25 for r in after["rows"]))
-    text = json.dumps(report, indent=2)
-    print(text)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(text + "\n")
+    emit_report(report, args.json)
     if args.write_config:
         path = PACKAGE_ROOT / "conf" / "robot" / f"{spec.name}.yaml"
         write_config(path, fitted, config_note(report, args.json or "report not saved"))

@@ -20,11 +20,8 @@ training's four-sided pyramid.
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -49,27 +46,21 @@ def main(argv: list[str] | None = None) -> int:
 
     import logging
 
-    import warp as wp
-
-    from decap_diff.robots import get_spec
     from decap_diff.sim.diff import DiffRollout
     from decap_diff.sim.sysid import (
         BOUNDS,
         Comparison,
-        TrainingSimRollout,
-        _compose,
         calibrated_twin_cfg,
+        cpu_training_sim,
+        emit_report,
         fit,
         training_states,
         twin_figures,
     )
 
-    wp.config.log_level = wp.LOG_WARNING
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(message)s")
     start_time = time.perf_counter()
-    cfg = _compose(args.overrides)
-    spec = get_spec(cfg.env.robot)
-    sim = TrainingSimRollout(spec, dataclasses.replace(cfg.sim, device="cpu", world_count=16, graph=False))
+    spec, sim = cpu_training_sim(args.overrides)
     training = sim.set_contact(args.time_constant, args.impedance, args.cone)
     if args.kf_max is not None:
         BOUNDS["contact_kf"] = (BOUNDS["contact_kf"][0], args.kf_max)
@@ -102,10 +93,7 @@ def main(argv: list[str] | None = None) -> int:
               "weights": list(WEIGHTS), "calibrated": {"figures": start, "held_out_joint_rmse_rad": before},
               "refitted": {"figures": fitted, "held_out_joint_rmse_rad": after, "evaluations": len(history)},
               "wall_s": time.perf_counter() - start_time}
-    text = json.dumps(report, indent=2)
-    if args.json:
-        Path(args.json).write_text(text + "\n")
-    print(text)
+    emit_report(report, args.json)
     return 0
 
 

@@ -11,7 +11,6 @@ lowest point. This is the mass MuJoCo's soft contact scales its reference accele
 from __future__ import annotations
 
 import argparse
-import dataclasses
 
 import numpy as np
 
@@ -22,15 +21,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     import mujoco
-    import warp as wp
 
-    from decap_diff.robots import get_spec
-    from decap_diff.sim.sysid import TrainingSimRollout, _compose, training_states
+    from decap_diff.sim.sysid import cpu_training_sim, training_states
 
-    wp.config.log_level = wp.LOG_WARNING
-    cfg = _compose(args.overrides)
-    spec = get_spec(cfg.env.robot)
-    sim = TrainingSimRollout(spec, dataclasses.replace(cfg.sim, device="cpu", world_count=16, graph=False))
+    spec, sim = cpu_training_sim(args.overrides)
     states = training_states(sim, 1, 0.1)
     m = sim.env.solver.mj_model
     d = mujoco.MjData(m)

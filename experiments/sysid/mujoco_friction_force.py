@@ -11,7 +11,6 @@ against the spec's nominal joint friction.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 
 import numpy as np
 
@@ -22,16 +21,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--weight", type=float, default=0.02, help="prior weight")
     args = parser.parse_args(argv)
 
-    import warp as wp
     from mujoco_warp._src.types import ConstraintType
 
-    from decap_diff.robots import get_spec
-    from decap_diff.sim.sysid import TrainingSimRollout, _compose, training_states
+    from decap_diff.sim.sysid import cpu_training_sim, training_states
 
-    wp.config.log_level = wp.LOG_WARNING
-    cfg = _compose(args.overrides)
-    spec = get_spec(cfg.env.robot)
-    sim = TrainingSimRollout(spec, dataclasses.replace(cfg.sim, device="cpu", world_count=16, graph=False))
+    spec, sim = cpu_training_sim(args.overrides)
     s = training_states(sim, 1, 0.1)
     efc = sim.env.solver.mjw_data.efc
     forces, speeds = [], []

@@ -12,10 +12,7 @@ and reports the joint RMSE of each variant against the unchanged rollout: how mu
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -62,16 +59,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", default="", help="also write the report here")
     args = parser.parse_args(argv)
 
-    import warp as wp
-
-    from decap_diff.robots import get_spec
     from decap_diff.sim.model import FREE_COORDS
-    from decap_diff.sim.sysid import TrainingSimRollout, _compose, training_states
+    from decap_diff.sim.sysid import cpu_training_sim, emit_report, training_states
 
-    wp.config.log_level = wp.LOG_WARNING
-    cfg = _compose(args.overrides)
-    spec = get_spec(cfg.env.robot)
-    sim = TrainingSimRollout(spec, dataclasses.replace(cfg.sim, device="cpu", world_count=16, graph=False))
+    spec, sim = cpu_training_sim(args.overrides)
     s = training_states(sim, 1, 0.1)  # the held-out states of decap_diff.sim.sysid
     steps = round(0.1 / sim.dt)
     model = sim.env.solver.mjw_model
@@ -93,10 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:38s} " + "  ".join(f"w {w:g}: {v:.4f}" for w, v in rmse.items()), file=sys.stderr)
     report = {"robot": spec.name, "device": "cpu", "states": {"worlds": 16, "seed": 1, "horizon_s": 0.1},
               "weights": list(WEIGHTS), "rows": rows}
-    text = json.dumps(report, indent=2)
-    if args.json:
-        Path(args.json).write_text(text + "\n")
-    print(text)
+    emit_report(report, args.json)
     return 0
 
 

@@ -15,9 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -34,20 +32,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", default="", help="also write the report here")
     args = parser.parse_args(argv)
 
-    import warp as wp
-
-    from decap_diff.robots import get_spec
     from decap_diff.sim.model import FREE_COORDS, FREE_DOFS
-    from decap_diff.sim.sysid import WEIGHTS, TrainingSimRollout, _compose, training_states
+    from decap_diff.sim.sysid import WEIGHTS, TrainingSimRollout, cpu_training_sim, emit_report, training_states
 
-    wp.config.log_level = wp.LOG_WARNING
-    cfg = _compose(args.overrides)
-    spec = get_spec(cfg.env.robot)
-    coarse_cfg = dataclasses.replace(cfg.sim, device="cpu", world_count=args.worlds, graph=False)
+    spec, coarse = cpu_training_sim(args.overrides, args.worlds)
+    coarse_cfg = coarse.sim_cfg
     ratio = round(coarse_cfg.dt / args.fine_dt)
     if ratio < 2 or abs(ratio * args.fine_dt - coarse_cfg.dt) > 1e-9:
         parser.error(f"--fine-dt {args.fine_dt}: must divide the training step {coarse_cfg.dt} s at least twice")
-    coarse = TrainingSimRollout(spec, coarse_cfg)
     fine = TrainingSimRollout(spec, dataclasses.replace(coarse_cfg, dt=args.fine_dt,
                                                         decimation=coarse_cfg.decimation * ratio), torque_hold=ratio)
     for rollout in (coarse, fine):  # the contact settings of experiments/sysid/contact_softness_fit.py
@@ -75,10 +67,7 @@ def main(argv: list[str] | None = None) -> int:
               "contact_time_constant": args.time_constant, "contact_impedance": args.impedance,
               "torque_hold_s": coarse_cfg.dt, "states": {"worlds": args.worlds, "seed": 1, "horizon_s": 0.1},
               "rows": rows}
-    text = json.dumps(report, indent=2)
-    if args.json:
-        Path(args.json).write_text(text + "\n")
-    print(text)
+    emit_report(report, args.json)
     return 0
 
 

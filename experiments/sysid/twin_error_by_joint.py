@@ -10,9 +10,7 @@ twin - MuJoCo [rad] over the horizon and the worlds, beside how far MuJoCo's joi
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
-from pathlib import Path
+import sys
 
 import numpy as np
 
@@ -25,17 +23,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", default="", help="also write the report here")
     args = parser.parse_args(argv)
 
-    import warp as wp
-
-    from decap_diff.robots import get_spec
     from decap_diff.sim.diff import DiffRollout
     from decap_diff.sim.model import FREE_COORDS
-    from decap_diff.sim.sysid import Comparison, TrainingSimRollout, _compose, calibrated_twin_cfg, training_states
+    from decap_diff.sim.sysid import Comparison, calibrated_twin_cfg, cpu_training_sim, emit_report, training_states
 
-    wp.config.log_level = wp.LOG_WARNING
-    cfg = _compose(args.overrides)
-    spec = get_spec(cfg.env.robot)
-    sim = TrainingSimRollout(spec, dataclasses.replace(cfg.sim, device="cpu", world_count=16, graph=False))
+    spec, sim = cpu_training_sim(args.overrides)
     twin = DiffRollout(spec, calibrated_twin_cfg(spec.name, 0.1, world_count=16))
     comparison = Comparison(twin, sim, training_states(sim, 1, 0.1))
     start = comparison.scenario.joint_q[:, FREE_COORDS:]
@@ -49,12 +41,11 @@ def main(argv: list[str] | None = None) -> int:
                    "mujoco_moved_rad": round(float(moved[j]), 4)} for j, joint in enumerate(spec.actuated_joints)]
         total = round(float(np.sqrt(np.mean(error ** 2))), 5)
         rows.append({"weight": weight, "joint_rmse_rad": total, "joints": joints})
-        print(f"w {weight:g}: joint RMSE {rows[-1]['joint_rmse_rad']:.4f} rad")
+        print(f"w {weight:g}: joint RMSE {rows[-1]['joint_rmse_rad']:.4f} rad", file=sys.stderr)
         for row in joints:
             print(f"  {row['joint']:20s} RMSE {row['rmse_rad']:.4f}  mean {row['mean_error_rad']:+.4f}  "
-                  f"MuJoCo moved {row['mujoco_moved_rad']:.3f}")
-    if args.json:
-        Path(args.json).write_text(json.dumps({"robot": spec.name, "device": "cpu", "rows": rows}, indent=2) + "\n")
+                  f"MuJoCo moved {row['mujoco_moved_rad']:.3f}", file=sys.stderr)
+    emit_report({"robot": spec.name, "device": "cpu", "rows": rows}, args.json)
     return 0
 
 
