@@ -228,7 +228,7 @@ def test_contact_kernel_by_hand(depth, v_normal, v_slide, force_x, force_z):
     # depth), kf 500 N·s/m, mu 1; both shapes carry the figures (the kernel takes their mean).
     import warp as wp
 
-    from decap_diff.sim.diff import penalty_contact_kernel
+    from decap_diff.sim.diff import NO_IMPEDANCE_RAMP, penalty_contact_kernel, vec5
 
     def array(values, dtype):
         return wp.array(values, dtype=dtype, device="cpu")
@@ -243,10 +243,54 @@ def test_contact_kernel_by_hand(depth, v_normal, v_slide, force_x, force_z):
         array([1], int), array([(0.0, 0.0, 0.0)] * 2, wp.vec3), array([(0.0, 0.0, 0.0)] * 2, wp.vec3),
         array([(0.0, 0.0, -1.0)] * 2, wp.vec3),  # from the foot (shape 0) to the ground (shape 1)
         array([0, 0], int), array([-1, -1], int), array([0.02, 0.02], float), array([0.0, 0.0], float), 0.002,
+        0, vec5(*NO_IMPEDANCE_RAMP),
     ])  # capacity 2, count 1: the second thread must do nothing
     wrench = body_f.numpy()[0]
     np.testing.assert_allclose(wrench[:3], [force_x, 0.0, force_z], atol=1e-3)
     # torque about the centre of mass: the contact point 2 cm below the sphere's centre, (0, 0, -0.02) x force
+    np.testing.assert_allclose(wrench[3:], [0.0, -0.02 * force_x, 0.0], atol=1e-4)
+
+
+RAMP = (0.9, 0.95, 0.001, 0.5, 2.0)  # the training simulator's solimp
+
+
+@pytest.mark.parametrize(("depth", "v_normal", "v_slide", "solimp", "force_x", "force_z"), [
+    (0.002, 0.0, 0.0, None, 0.0, 40.0),  # four edges of 5000 N/m x 2 mm = 10 N each, their tangents cancel
+    (0.002, -0.1, 0.0, None, 0.0, 80.0),  # pressing in: each edge's damper adds 100 x 0.1 = 10 N
+    (0.002, 0.0, 0.01, None, -2.0, 40.0),  # creeping along x: edges (-1, 0, 1) 11 N and (1, 0, 1) 9 N
+    (0.002, 0.0, 1.0, None, -110.0, 130.0),  # sliding: edge (1, 0, 1) lets go, (-1, 0, 1) pushes 10 + 100 N
+    (0.002, 0.5, 0.0, None, 0.0, 0.0),  # lifting fast: every edge would pull; the contact lets go
+    (0.001, -0.1, 0.0, None, 0.0, 40.0),  # half into the damper's 2 mm onset: 5 N spring + 50 x 0.1 N per edge
+    (0.0005, 0.0, 0.0, RAMP, 0.0, 6.3204),  # halfway up the ramp d = 0.925: 2e4 x 0.5 mm x 0.632040
+    (0.0015, 0.0, 0.0, RAMP, 0.0, 30.0),  # past the ramp's 1 mm: full impedance, 2e4 x 1.5 mm
+])
+def test_pyramid_contact_by_hand(depth, v_normal, v_slide, solimp, force_x, force_z):
+    # The "pyramid" law: a sphere foot (radius 2 cm) ``depth`` into the ground, ke 2e4 N/m and kd 400 N·s/m over
+    # the four edges n ± t_i (5000 N/m and 100 N·s/m each), mu 1, normal +z, so t_1 = y and t_2 = n x t_1 = -x.
+    # Creeping at v_x: the edge n + t_2 = (-1, 0, 1) sees v_e = -v_x, n - t_2 = (1, 0, 1) sees +v_x: a friction of
+    # 2 x 100 x v_x = mu² kd / 2 x v_x. On the ramp, MuJoCo's d(x = 0.5 = mid) = 0.9 + 0.05 x 0.5²/0.5 = 0.925 scales
+    # the spring by (0.925² / 0.075) / (0.95² / 0.05) = 11.40833 / 18.05 = 0.632040.
+    import warp as wp
+
+    from decap_diff.sim.diff import CONTACT_LAWS, NO_IMPEDANCE_RAMP, penalty_contact_kernel, vec5
+
+    def array(values, dtype):
+        return wp.array(values, dtype=dtype, device="cpu")
+
+    body_f = wp.zeros(1, dtype=wp.spatial_vector, device="cpu")
+    wp.launch(penalty_contact_kernel, dim=2, device="cpu", outputs=[body_f], inputs=[
+        array([wp.transform((0.0, 0.0, 0.02 - depth), wp.quat_identity())], wp.transform),
+        array([wp.spatial_vector(v_slide, 0.0, v_normal, 0.0, 0.0, 0.0)], wp.spatial_vector),
+        array([(0.0, 0.0, 0.0)], wp.vec3),
+        array([2e4, 2e4], float), array([400.0, 400.0], float), array([500.0, 500.0], float),
+        array([1.0, 1.0], float), array([0, -1], int),
+        array([1], int), array([(0.0, 0.0, 0.0)] * 2, wp.vec3), array([(0.0, 0.0, 0.0)] * 2, wp.vec3),
+        array([(0.0, 0.0, -1.0)] * 2, wp.vec3),
+        array([0, 0], int), array([-1, -1], int), array([0.02, 0.02], float), array([0.0, 0.0], float), 0.002,
+        CONTACT_LAWS.index("pyramid"), vec5(*(solimp or NO_IMPEDANCE_RAMP)),
+    ])
+    wrench = body_f.numpy()[0]
+    np.testing.assert_allclose(wrench[:3], [force_x, 0.0, force_z], atol=1e-3)
     np.testing.assert_allclose(wrench[3:], [0.0, -0.02 * force_x, 0.0], atol=1e-4)
 
 

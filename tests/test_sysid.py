@@ -88,6 +88,27 @@ def test_set_contact_softens_the_ground_and_restores(sim):
     np.testing.assert_array_equal(final_height(), reference)  # the training settings are back
 
 
+def test_pyramid_contact_figures_are_mujocos_own_rows(sim):
+    # The derived figures against the constraint rows MuJoCo-Warp builds for a standing Go1 (feet ~2 mm in, past
+    # the 1 mm impedance ramp): each pyramidal edge row has D = d / ((1 - d) w) with d = 0.95, a spring D k d and
+    # a damper D b (k = 1 / (0.95 x 0.02)² = 2770 s⁻², b = 2 / (0.95 x 0.02) = 105.3 s⁻¹); four such rows make
+    # contact_ke and contact_kd.
+    from mujoco_warp._src.types import ConstraintType
+
+    s = training_states(sim, seed=3, horizon_s=HORIZON, settle_s=0.2)
+    sim.rollout(s.joint_q, s.joint_qd, s.q_ref, np.zeros_like(s.tau_policy), 1.0, 2)
+    figures = sim.pyramid_contact_figures()
+    efc, nefc = sim.env.solver.mjw_data.efc, sim.env.solver.mjw_data.nefc.numpy()
+    kind, pos, D = efc.type.numpy(), efc.pos.numpy(), efc.D.numpy()
+    rows = [D[w, i] for w in range(sim.world_count) for i in range(nefc[w])
+            if kind[w, i] == int(ConstraintType.CONTACT_PYRAMIDAL) and pos[w, i] < -0.0011]
+    assert len(rows) >= 4 * sim.world_count  # four edges per foot in contact
+    k, b = 1.0 / (0.95 * 0.02) ** 2, 2.0 / (0.95 * 0.02)
+    np.testing.assert_allclose(4.0 * np.asarray(rows) * k * 0.95, figures["contact_ke"], rtol=0.01)
+    np.testing.assert_allclose(4.0 * np.asarray(rows) * b, figures["contact_kd"], rtol=0.01)
+    assert figures["contact_mu"] == 1.0 and figures["contact_impedance"] == pytest.approx([0.9, 0.95, 0.001, 0.5, 2])
+
+
 def test_comparison_refuses_a_twin_sampled_off_the_training_step(spec, sim):
     from decap_diff.sim.diff import DiffCfg, DiffRollout
 
@@ -115,11 +136,12 @@ def test_write_config_adds_then_replaces_the_block(tmp_path):
     path = tmp_path / "robot.yaml"
     path.write_text("# @package _global_\nenv:\n  robot: go1\n")
     write_config(path, {"contact_ke": 1.0e4}, "first")
-    write_config(path, {"contact_ke": 3.0e4, "joint_friction": 0.2}, "second")
+    second = {"contact_ke": 3.0e4, "joint_friction": 0.2, "contact_law": "pyramid",
+              "contact_impedance": [0.9, 0.95, 0.001, 0.5, 2.0]}
+    write_config(path, second, "second")
     text = path.read_text()
     assert text.count(CONFIG_BEGIN) == 1 and "first" not in text
-    assert yaml.safe_load(text) == {"env": {"robot": "go1"},
-                                    "train": {"learnable": {"twin": {"contact_ke": 3.0e4, "joint_friction": 0.2}}}}
+    assert yaml.safe_load(text) == {"env": {"robot": "go1"}, "train": {"learnable": {"twin": second}}}
     path.write_text("env:\n  robot: go1\ntrain:\n  iterations: 3\n")
     with pytest.raises(ValueError, match="train"):
         write_config(path, {"contact_ke": 1.0e4}, "refused")
@@ -142,8 +164,12 @@ def test_robot_configs_carry_the_fitted_twin(robot):
 
     report = json.loads((PACKAGE_ROOT.parent / "experiments" / "sysid" / "results" / f"{robot}_cpu.json").read_text())
     twin = _compose([f"robot={robot}"]).train.learnable.twin
+    figures = report["after"]["figures"]
     for name in FITTED:
-        assert getattr(twin, name) == pytest.approx(report["after"]["figures"][name], rel=1e-5), name
+        assert getattr(twin, name) == pytest.approx(figures[name], rel=1e-5), name
+    assert twin.contact_law == figures.get("contact_law", "penalty")
+    assert twin.contact_impedance == (None if figures.get("contact_impedance") is None
+                                      else pytest.approx(figures["contact_impedance"], rel=1e-5))
     assert twin.match_training_step
 
 

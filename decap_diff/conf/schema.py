@@ -83,9 +83,13 @@ class TwinCfg:
 
     Attributes:
         contact_ke: Contact normal stiffness [N/m].
-        contact_kd: Contact normal damping [N·s/m] at 4 mm of penetration, in proportion to it (Hunt-Crossley).
-        contact_kf: Viscous friction slope below the Coulomb limit [N·s/m].
+        contact_kd: Contact normal damping [N·s/m]: ``"penalty"`` at 4 mm of penetration, in proportion to it
+            (Hunt-Crossley); ``"pyramid"`` constant, at full impedance.
+        contact_kf: Viscous friction slope below the Coulomb limit [N·s/m] (``"penalty"`` only).
         contact_mu: Coulomb friction coefficient; ``None`` takes the spec's.
+        contact_law: ``"penalty"`` or ``"pyramid"`` (MuJoCo's pyramidal soft contact without its added mass;
+            ``sim.diff.DiffCfg.contact_law``).
+        contact_impedance: ``"pyramid"``'s impedance ramp, MuJoCo's solimp (5 numbers); ``None``: none.
         armature_scale: Factor on every actuated joint's armature (after the ``sim.min_armature`` floor).
         joint_damping: Viscous joint damping [N·m·s/rad]; ``None`` keeps the spec's.
         joint_friction: Smoothed Coulomb joint friction [N·m] (0: none).
@@ -98,6 +102,8 @@ class TwinCfg:
     contact_kd: float = 0.0
     contact_kf: float = 500.0
     contact_mu: float | None = None
+    contact_law: str = "penalty"
+    contact_impedance: list[float] | None = None
     armature_scale: float = 1.0
     joint_damping: float | None = None
     joint_friction: float = 0.0

@@ -37,10 +37,13 @@ Why these choices (DESIGN.md §3, "Differentiable physics"):
 - Worlds never interact (a ground shared by all; robots do not self-collide), so the prior's figures and the contact
   materials are held per world: one backward pass of the sum of the worlds' losses gives each world's gradient.
 
-Contact model: Newton's soft penalty contact (per shape pair the mean of both shapes' materials; all shapes get the
-same values here), evaluated by :func:`penalty_contact_kernel` into the state's external wrench with a Hunt-Crossley
-normal damper; the solver itself sees no contacts. Defaults, chosen for a 13 kg Go1 at dt 0.0005 s and measured
-against central differences over 0.1 s of standing under the prior (2 worlds, 3 start states each):
+Contact model: a penalty contact (per shape pair the mean of both shapes' materials; all shapes get the same values
+here), evaluated by :func:`penalty_contact_kernel` into the state's external wrench; the solver itself sees no
+contacts. Two laws (``DiffCfg.contact_law``): ``"penalty"`` (:func:`penalty_force`), Newton's with a Hunt-Crossley
+normal damper and capped viscous friction, the default; and ``"pyramid"`` (:func:`pyramid_force`), MuJoCo's
+pyramidal soft contact without its added mass, which the calibrated twins use (below). The ``"penalty"`` defaults,
+chosen for a 13 kg Go1 at dt 0.0005 s and measured against central differences over 0.1 s of standing under the
+prior (2 worlds, 3 start states each):
 
 - ``ke`` 2e4 N/m: about 1.6 mm static penetration per foot; 5e4 N/m agreed about as well (within 3 %).
 - ``kd`` 0 N·s/m (the calibrated twins fit it). Newton's own damper acts only while a contact compresses
@@ -55,8 +58,10 @@ against central differences over 0.1 s of standing under the prior (2 worlds, 3 
 - ``mu``: the spec's friction (Go1: 1.0).
 
 The calibrated twin (``decap_diff.sim.sysid``): against MuJoCo-Warp, the training simulator, the defaults above
-differ most in contact (MuJoCo's soft constraints are softer and damped) and in three things a fit does not need to
-find: MuJoCo evaluates the torque law once per 5 ms step (``torque_hold``), its semi-implicit Euler lets the joint
+differ most in contact. MuJoCo's soft constraint pushes each pyramid edge with ``D (a_ref - a)``: a spring and a
+damper, which the ``"pyramid"`` law has with MuJoCo's own figures (``TrainingSimRollout.pyramid_contact_figures``),
+and an added mass ``D`` on the contact, which no force law can have (``experiments/sysid/README.md``). They differ
+also in three things a fit does not need to find: MuJoCo evaluates the torque law once per 5 ms step (``torque_hold``), its semi-implicit Euler lets the joint
 angles lead the continuous motion by half a step (``position_lead``), and it has joint friction (0.2 N·m on Go1;
 ``joint_friction``, smoothed) and the training config's armature floor (``min_armature``). In the air, with those
 three, the twin follows MuJoCo to 2-4 mrad over 0.1 s (6-20 mrad without); the fitted contact figures live in the
@@ -124,6 +129,15 @@ ROLLOUT_PARAMETERS: tuple[str, ...] = PARAMETERS + INPUTS + ("q_ref",) + MODEL_P
 
 MAX_DT = 0.0005
 """Largest physics step [s] whose tape gradients were found to match finite differences."""
+
+CONTACT_LAWS: tuple[str, ...] = ("penalty", "pyramid")
+"""The twin's contact force laws (``DiffCfg.contact_law``), in the order :func:`penalty_contact_kernel` numbers them."""
+
+DAMPING_DEPTH: dict[str, float] = {"penalty": 0.004, "pyramid": 0.0005}
+"""Penetration [m] at which each contact law's damper reaches ``contact_kd`` (``DiffCfg.contact_damping_depth``)."""
+
+NO_IMPEDANCE_RAMP: tuple[float, ...] = (0.5, 0.5, 0.0, 0.5, 1.0)
+"""A solimp whose impedance is the same at every penetration: :func:`impedance_scales` gives 1 throughout."""
 
 
 def check_solver(name: str) -> str:
@@ -198,13 +212,21 @@ class DiffCfg:
             (default 40 = the env's 0.02 s policy period at dt 0.0005).
         solver: Name in :data:`GRADIENT_SOLVERS`.
         contact_ke: Contact normal stiffness [N/m].
-        contact_kd: Contact normal damping [N·s/m] at ``contact_damping_depth`` of penetration, in proportion to it
-            elsewhere, two-sided (the normal force never pulls; :func:`penalty_contact_kernel`).
-        contact_kf: Viscous friction slope below the Coulomb limit [N·s/m].
+        contact_kd: Contact normal damping [N·s/m] from ``contact_damping_depth`` of penetration on, in proportion
+            to it before (:func:`penalty_contact_kernel`); the normal force never pulls.
+        contact_kf: Viscous friction slope below the Coulomb limit [N·s/m] (``"penalty"`` only: the pyramid's is
+            ``contact_mu² contact_kd / 2``).
         contact_mu: Coulomb friction coefficient; ``None`` takes the spec's.
-        contact_damping_depth: Penetration [m] at which the contact damping is ``contact_kd``; it grows in
-            proportion to the penetration (Hunt-Crossley), so the normal force does not jump when a foot lands.
-            0.004 m is about a standing Go1's penetration at the calibrated stiffness.
+        contact_law: ``"penalty"`` (:func:`penalty_force`: Hunt-Crossley damper, capped viscous friction) or
+            ``"pyramid"`` (:func:`pyramid_force`: MuJoCo's pyramidal soft contact without its added mass).
+        contact_impedance: With ``"pyramid"``, MuJoCo's solimp ``(d0, d_max, width [m], mid, power)`` whose impedance
+            ramp scales the spring and damper over the first ``width`` of penetration (``contact_ke`` /
+            ``contact_kd`` hold at full impedance); ``None``: no ramp.
+        contact_damping_depth: Penetration [m] at which the contact damping reaches ``contact_kd``; it grows in
+            proportion to the penetration before (Hunt-Crossley), so the normal force does not jump when a foot
+            lands and the tape can follow touchdowns. ``None``: the law's :data:`DAMPING_DEPTH` (``"penalty"``
+            0.004 m, about a standing Go1's penetration at its calibrated stiffness, where a ramp over the whole
+            stance was what fitted; ``"pyramid"`` 0.0005 m, a short onset on MuJoCo's damper, which jumps).
         contact_gap: Contact detection gap added to every shape [m].
         contacts_per_world: Contact capacity per world.
         collide_every: Physics steps per collision pass (1: every step). A contact found once is re-evaluated
@@ -246,7 +268,9 @@ class DiffCfg:
     contact_kd: float = 0.0
     contact_kf: float = 500.0
     contact_mu: float | None = None
-    contact_damping_depth: float = 0.004
+    contact_law: str = "penalty"
+    contact_impedance: tuple[float, ...] | None = None
+    contact_damping_depth: float | None = None
     contact_gap: float = 0.01
     contacts_per_world: int = 64
     collide_every: int = 1
@@ -261,6 +285,13 @@ class DiffCfg:
     friction_velocity: float = 0.1
     position_lead: float = 0.0
     graph: bool = False
+
+    @property
+    def damping_depth(self) -> float:
+        """``contact_damping_depth``, or the contact law's default (:data:`DAMPING_DEPTH`) [m]."""
+        if self.contact_damping_depth is not None:
+            return self.contact_damping_depth
+        return DAMPING_DEPTH.get(self.contact_law, DAMPING_DEPTH["penalty"])
 
     @property
     def horizon(self) -> float:
@@ -286,7 +317,15 @@ class DiffCfg:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.steps % self.loss_every:
             raise ValueError(f"steps ({self.steps}) must be a multiple of loss_every ({self.loss_every})")
-        if not (math.isfinite(self.contact_damping_depth) and self.contact_damping_depth > 0.0):
+        if self.contact_law not in CONTACT_LAWS:
+            raise ValueError(f"contact_law must be one of {', '.join(CONTACT_LAWS)}, got {self.contact_law!r}")
+        if self.contact_impedance is not None:
+            solimp = tuple(self.contact_impedance)
+            if len(solimp) != 5 or not (0.0 < solimp[0] < 1.0 and 0.0 < solimp[1] < 1.0 and solimp[2] >= 0.0
+                                        and 0.0 < solimp[3] < 1.0 and solimp[4] >= 1.0):
+                raise ValueError("contact_impedance must be MuJoCo's solimp (d0, d_max, width, mid, power) with d0, "
+                                 f"d_max, mid in (0, 1), width >= 0 and power >= 1, got {self.contact_impedance}")
+        if not (math.isfinite(self.damping_depth) and self.damping_depth > 0.0):
             raise ValueError(f"contact_damping_depth must be finite and > 0, got {self.contact_damping_depth}")
         for name in ("contact_ke", "contact_kd", "contact_kf", "contact_gap", "height_weight", "min_armature",
                      "armature_scale", "joint_friction", "position_lead"):
@@ -406,6 +445,105 @@ def public_body_force_kernel(
     body_f[b] = wp.spatial_vector(force, -wp.spatial_bottom(f) - wp.cross(x, force))
 
 
+vec5 = wp.types.vector(length=5, dtype=float)
+
+
+@wp.func
+def penalty_force(n: wp.vec3, v: wp.vec3, p: float, ke: float, kd: float, kf: float, mu: float,
+                  damping_depth: float) -> wp.vec3:
+    """The ``"penalty"`` law's force on shape B [N] (on A: its negative), normal ``n`` from B to A, penetration
+    ``p > 0`` [m], A's velocity relative to B ``v`` [m/s].
+
+    Newton's penalty contact (``eval_body_contact``, newton 1.8) except for the damper: a push of
+    ``max(ke p - kd (p / damping_depth) v_n, 0)`` [N] (it never pulls) instead of Newton's ``ke p - kd min(v_n, 0)``,
+    and viscous friction ``kf v_t`` capped at ``mu`` times the push. The damping grows with the penetration (Hunt
+    and Crossley 1975), ``kd`` at ``damping_depth`` [m]: the force is smooth while a foot stays down and continuous
+    as it lands. Newton's damper acts only while a contact compresses, a kink standing feet cross many times per
+    horizon, and jumps to ``kd v_n`` at touchdown.
+    """
+    vn = wp.dot(n, v)
+    vt = v - n * vn
+    fn = wp.min(-ke * p + kd * (p / damping_depth) * vn, 0.0)
+    ft = wp.vec3(0.0)
+    limit = -mu * fn
+    if limit > 0.0 and kf > 0.0:
+        ft = kf * vt  # the viscous branch without normalising: its derivative at rest is kf, not singular
+        speed_sq = wp.dot(vt, vt)
+        if speed_sq * kf * kf > limit * limit:
+            ft = vt * (limit / wp.sqrt(speed_sq))
+    return n * fn + ft
+
+
+@wp.func
+def impedance_scales(p: float, solimp: vec5) -> wp.vec2:
+    """``(stiffness, damping)`` factors of a MuJoCo soft contact at penetration ``p`` [m] relative to full impedance.
+
+    MuJoCo's impedance d(p) ramps from ``solimp[0]`` to ``solimp[1]`` over ``solimp[2]`` [m] of penetration (a
+    two-piece power ``solimp[4]`` meeting at ``solimp[3]``; ``mujoco_warp/_src/constraint.py:_contact_kbimp``). A
+    row's spring ``D k d`` and damper ``D b``, with ``D = d / ((1 - d) w)``, then scale as ``d² / (1 - d)`` and
+    ``d / (1 - d)``; both factors are 1 beyond the ramp.
+    """
+    d0 = wp.clamp(solimp[0], 0.0001, 0.9999)
+    dmax = wp.clamp(solimp[1], 0.0001, 0.9999)
+    width = solimp[2]
+    mid = wp.clamp(solimp[3], 0.0001, 0.9999)
+    power = wp.max(1.0, solimp[4])
+    d = dmax
+    if d0 == dmax or width <= 1.0e-15:
+        d = 0.5 * (d0 + dmax)
+        dmax = d
+    else:
+        x = p / width
+        if x < 1.0:
+            y = x
+            if power != 1.0:
+                if x <= mid:
+                    y = wp.pow(x, power) / wp.pow(mid, power - 1.0)
+                else:
+                    y = 1.0 - wp.pow(1.0 - x, power) / wp.pow(1.0 - mid, power - 1.0)
+            d = d0 + y * (dmax - d0)
+    gain, gain_max = d / (1.0 - d), dmax / (1.0 - dmax)
+    return wp.vec2(gain * d / (gain_max * dmax), gain / gain_max)
+
+
+@wp.func
+def pyramid_force(n: wp.vec3, v: wp.vec3, p: float, ke: float, kd: float, mu: float, solimp: vec5,
+                  damping_depth: float) -> wp.vec3:
+    """The ``"pyramid"`` law's force on shape A [N]: MuJoCo's pyramidal soft contact in its penalty limit.
+
+    MuJoCo (condim 3, pyramidal cone) gives a contact four rows along the pyramid's edges ``e = n ± mu t_i``
+    (tangents ``t_1, t_2`` as ``mujoco_warp``'s ``math.orthogonals(n)``); each pushes ``D (a_ref - a_e)`` >= 0 along
+    its edge, ``a_ref = -k d (-p) - b v_e``. Without the added mass ``D a_e`` (the part a penalty contact cannot
+    have) a row pushes ``max(K s_k p - B s_b v_e, 0)`` with ``K = ke / 4``, ``B = kd / 4`` and ``s_k, s_b`` the
+    impedance ramp (:func:`impedance_scales`): while all four push, a spring ``ke`` and a damper ``kd`` along the
+    normal and a viscous friction ``mu² kd / 2`` along each tangent; a sliding contact leans on the edges facing
+    the slip, which caps the friction at ``mu`` times the push per tangent. One change to MuJoCo's: the damper
+    grows over the first ``damping_depth`` [m] of penetration instead of jumping to ``B s_b v_e`` at touchdown,
+    which a tape cannot differentiate (the calibrated Go1 twin dropped onto the ground: tape against central
+    differences up to 119 % off without it, within 3-5 % with 0.5 mm, as the penalty law; the twin's motion moves
+    by 0.0005 rad).
+    """
+    scale = impedance_scales(p, solimp)
+    spring = 0.25 * ke * scale[0] * p
+    damper = 0.25 * kd * scale[1] * wp.min(p / damping_depth, 1.0)
+    t1 = wp.vec3(0.0, 0.0, 1.0)
+    if -0.5 < n[1] and n[1] < 0.5:
+        t1 = wp.vec3(0.0, 1.0, 0.0)
+    t1 = wp.normalize(t1 - n * wp.dot(n, t1))
+    t2 = wp.cross(n, t1)
+    f = wp.vec3(0.0)
+    for i in range(4):
+        t = t1
+        if i >= 2:
+            t = t2
+        sign = 1.0
+        if i % 2 == 1:
+            sign = -1.0
+        edge = n + (sign * mu) * t
+        f += wp.max(spring - damper * wp.dot(edge, v), 0.0) * edge
+    return f
+
+
 @wp.kernel
 def penalty_contact_kernel(
     body_q: wp.array[wp.transform],
@@ -425,18 +563,18 @@ def penalty_contact_kernel(
     contact_margin0: wp.array[float],
     contact_margin1: wp.array[float],
     damping_depth: float,
+    law: int,
+    impedance: vec5,
     body_f: wp.array[wp.spatial_vector],
 ):
-    """Penalty contact with a Hunt-Crossley normal damper, into the public body wrenches; launch dim (capacity,).
+    """Penalty contact into the public body wrenches; launch dim (capacity,).
 
-    Newton's penalty contact (``eval_body_contact``, newton 1.8) except for the damper: per contact, the mean of the
-    two shapes' figures, penetration ``p = -d > 0`` [m], separating speed ``v_n`` [m/s], a push of
-    ``max(ke p - kd (p / damping_depth) v_n, 0)`` [N] (it never pulls) instead of Newton's ``ke p - kd min(v_n, 0)``,
-    and viscous friction ``kf v_t`` capped at ``mu`` times the push. The damping
-    grows with the penetration (Hunt and Crossley 1975), ``kd`` at ``damping_depth`` [m]: the force is smooth while
-    a foot stays down and continuous as it lands. Newton's damper acts only while a contact compresses, a kink
-    standing feet cross many times per horizon, and jumps to ``kd v_n`` at touchdown. Wrenches as ``State.body_f``:
-    force [N] and torque about the body's centre of mass [N·m], world frame.
+    ``law`` :data:`CONTACT_LAWS` index: 0 (``"penalty"``) is :func:`penalty_force`, 1 (``"pyramid"``)
+    :func:`pyramid_force` with ``impedance`` MuJoCo's solimp (:func:`impedance_scales`).
+
+    Per contact the mean of the two shapes' figures, penetration ``p = -d > 0`` [m] and the velocity of shape A's
+    point relative to B's; wrenches as ``State.body_f``: force [N] and torque about the body's centre of mass [N·m],
+    world frame.
     """
     tid = wp.tid()
     if tid >= contact_count[0]:
@@ -487,17 +625,11 @@ def penalty_contact_kernel(
     d = wp.dot(n, x_a - x_b)
     if d >= 0.0:
         return
-    vn = wp.dot(n, v)
-    vt = v - n * vn
-    fn = wp.min(ke * d - kd * (d / damping_depth) * vn, 0.0)
-    ft = wp.vec3(0.0)
-    limit = -mu * fn
-    if limit > 0.0 and kf > 0.0:
-        ft = kf * vt  # the viscous branch without normalising: its derivative at rest is kf, not singular
-        speed_sq = wp.dot(vt, vt)
-        if speed_sq * kf * kf > limit * limit:
-            ft = vt * (limit / wp.sqrt(speed_sq))
-    f = n * fn + ft
+    f = wp.vec3(0.0)
+    if law == 0:
+        f = penalty_force(n, v, -d, ke, kd, kf, mu, damping_depth)
+    else:
+        f = -pyramid_force(n, v, -d, ke, kd, mu, impedance, damping_depth)
     if body_a >= 0:
         wp.atomic_sub(body_f, body_a, wp.spatial_vector(f, wp.cross(r_a, f)))
     if body_b >= 0:
@@ -683,7 +815,8 @@ class DiffRollout:
 
     # --- public API ---
 
-    FIGURES: tuple[str, ...] = ("contact_ke", "contact_kd", "contact_kf", "contact_mu", "min_armature",
+    FIGURES: tuple[str, ...] = ("contact_ke", "contact_kd", "contact_kf", "contact_mu", "contact_law",
+                                "contact_impedance", "min_armature",
                                 "armature_scale", "joint_damping", "joint_friction", "friction_velocity",
                                 "position_lead", "torque_hold", "loss_every")
     """The figures of :class:`DiffCfg` that :meth:`set_figures` changes without a rebuild."""
@@ -1310,7 +1443,9 @@ class DiffRollout:
                           model.shape_material_kd, model.shape_material_kf, model.shape_material_mu, model.shape_body,
                           c.rigid_contact_count, c.rigid_contact_point0, c.rigid_contact_point1,
                           c.rigid_contact_normal, c.rigid_contact_shape0, c.rigid_contact_shape1,
-                          c.rigid_contact_margin0, c.rigid_contact_margin1, cfg.contact_damping_depth],
+                          c.rigid_contact_margin0, c.rigid_contact_margin1, cfg.damping_depth,
+                          CONTACT_LAWS.index(cfg.contact_law),
+                          vec5(*(cfg.contact_impedance or NO_IMPEDANCE_RAMP))],
                   outputs=[state_in.body_f], device=self.device)
         self.solver.step(state_in, state_out, control, None, self.cfg.dt)
         if tape is not None:
@@ -1637,7 +1772,8 @@ def random_direction_check(
 
     ``e0 = rel_eps * max(max|p|, 1)`` in the parameter's unit, except ``joint_q`` (``rel_eps * 0.1`` rad; only the
     joint angles move, the base pose and quaternion stay) and the contact figures (``rel_eps * p``; a figure at 0,
-    such as ``contact_kd`` of an uncalibrated twin, has no such step and is left out).
+    such as ``contact_kd`` of an uncalibrated twin, has no such step and is left out, as is ``contact_kf`` under
+    the ``"pyramid"`` law, which does not read it).
 
     Returns:
         A JSON-ready dict: ``loss``, ``noise`` (loss round-off, 1 sigma), per parameter ``tape_along``,
@@ -1659,7 +1795,8 @@ def random_direction_check(
                                np.float64),
         **{name: getattr(rollout.cfg, name) for name in CONTACT_PARAMETERS},
     }
-    wrt = [name for name in wrt if name not in CONTACT_PARAMETERS or point[name] > 0.0]
+    inert = {"contact_kf"} if rollout.cfg.contact_law == "pyramid" else set()  # the pyramid's friction is mu² kd / 2
+    wrt = [name for name in wrt if name not in inert and (name not in CONTACT_PARAMETERS or point[name] > 0.0)]
     inputs = dict(base_inputs, tau_policy=point["tau_policy"], joint_qd=point["joint_qd"])
 
     def evaluate(name: str, value, taped: bool = False):

@@ -47,7 +47,7 @@ FITTED: tuple[str, ...] = ("contact_ke", "contact_kd", "contact_kf", "contact_mu
 
 BOUNDS: dict[str, tuple[float, float]] = {
     "contact_ke": (2.0e3, 2.0e5),  # [N/m]
-    "contact_kd": (0.0, 400.0),  # [N·s/m]
+    "contact_kd": (0.0, 1500.0),  # [N·s/m]; the pyramid law starts from 583 on Go1 (pyramid_contact_figures)
     # [N·s/m]: the explicit viscous friction of the tape is unstable above about 800 at dt 0.5 ms (Go1 on 16 Drake
     # states, w = 1: tape dL/dw = central difference to 0.03 % at kf 700, 570x off at 900, 4e8x at 1257)
     "contact_kf": (50.0, 700.0),
@@ -219,6 +219,54 @@ class TrainingSimRollout(ReferenceRollout):
             solimp[..., 0:2] = impedance
             model.geom_solimp.assign(solimp)
         return before
+
+    def pyramid_contact_figures(self) -> dict:
+        """The twin's ``"pyramid"`` contact figures that reproduce this simulator's foot contacts, added mass aside.
+
+        Per foot contact MuJoCo-Warp (condim 3, pyramidal cone) has four edge rows of inverse weight
+        ``w = w_foot (1 + mu²) 2 mu² / impratio`` (``w_foot``: the foot body's ``body_invweight0``, the ground's is 0;
+        ``mujoco_warp/_src/constraint.py``), each a spring ``D k d`` and a damper ``D b`` with
+        ``D = d / ((1 - d) w)``, ``k = 1 / (d_max² tc² ζ²)``, ``b = 2 / (d_max tc)`` (time constant clamped at two
+        steps) or the direct form's ``k``, ``b``. The four together, at full impedance d_max: ``contact_ke = 4 D k
+        d_max`` [N/m] and ``contact_kd = 4 D b`` [N·s/m] along the normal; the geoms' solimp is the ramp
+        (``contact_impedance``), the larger friction of foot and ground ``contact_mu``. Go1: 14565 N/m, 583 N·s/m.
+
+        Raises:
+            ValueError: If the feet and the ground differ in solref or solimp (MuJoCo would mix them), or the feet
+                in inverse weight by more than 1 %, or the contacts are not pyramidal with condim 3.
+        """
+        import mujoco_warp
+
+        model, solver = self.env.solver.mjw_model, self.env.solver
+        to_newton = solver.mjc_body_to_newton.numpy()[0]
+        feet = set(np.asarray(self.env.layout.foot_bodies).tolist())
+        geom_body = model.geom_bodyid.numpy()
+        foot_geoms = [g for g in range(model.ngeom) if to_newton[geom_body[g]] in feet]
+        ground = [g for g in range(model.ngeom) if geom_body[g] == 0]
+        solref = model.geom_solref.numpy().reshape(-1, model.ngeom, 2)[0]
+        solimp = model.geom_solimp.numpy().reshape(-1, model.ngeom, 5)[0]
+        condim = model.geom_condim.numpy()
+        geoms = foot_geoms + ground
+        if (int(model.opt.cone) != int(mujoco_warp.ConeType.PYRAMIDAL) or np.any(condim[geoms] != 3)
+                or np.ptp(solref[geoms], axis=0).max() > 0 or np.ptp(solimp[geoms], axis=0).max() > 0):
+            raise ValueError("pyramid_contact_figures needs pyramidal condim-3 contacts whose feet and ground share "
+                             f"solref and solimp; got cone {int(model.opt.cone)}, condim {condim[geoms].tolist()}")
+        invweight = model.body_invweight0.numpy().reshape(-1, model.nbody, 2)[0, geom_body[foot_geoms], 0]
+        if np.ptp(invweight) > 0.01 * invweight.mean():
+            raise ValueError(f"the feet's inverse weights differ: {invweight.tolist()}")
+        mu = float(model.geom_friction.numpy().reshape(-1, model.ngeom, 3)[0, geoms, 0].max())
+        impratio = 1.0 / float(model.opt.impratio_invsqrt.numpy().reshape(-1)[0]) ** 2
+        w = float(invweight.mean()) * (1.0 + mu * mu) * 2.0 * mu * mu / impratio
+        (tc, ratio), ramp = solref[foot_geoms[0]], solimp[foot_geoms[0]]
+        d_max = float(np.clip(ramp[1], 0.0001, 0.9999))
+        if tc > 0:
+            tc = max(float(tc), 2.0 * self.dt)
+            k, b = 1.0 / (d_max * d_max * tc * tc * ratio * ratio), 2.0 / (d_max * tc)
+        else:
+            k, b = -float(tc) / (d_max * d_max), -float(ratio) / d_max
+        gain = d_max / ((1.0 - d_max) * w)
+        return {"contact_ke": float(4.0 * gain * k * d_max), "contact_kd": float(4.0 * gain * b), "contact_mu": mu,
+                "contact_impedance": [round(float(v), 6) for v in ramp]}
 
     def final_state(self) -> tuple[np.ndarray, np.ndarray]:
         """``(joint_q, joint_qd)`` after the latest :meth:`rollout` of an even number of steps, float64."""
@@ -474,7 +522,16 @@ CONFIG_BEGIN = "# --- calibrated twin: written by python -m decap_diff.sim.sysid
 CONFIG_END = "# --- end of calibrated twin ---"
 
 
-def write_config(path: Path, figures: dict[str, float], note: str) -> None:
+def _yaml_value(value) -> str:
+    """A twin figure as YAML: a name as it is, a list in brackets, a number to six digits."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(f"{v:.6g}" for v in value) + "]"
+    return f"{value:.6g}"
+
+
+def write_config(path: Path, figures: dict, note: str) -> None:
     """Write ``train.learnable.twin`` with ``figures`` into a robot config, replacing an earlier written block.
 
     Raises:
@@ -489,7 +546,7 @@ def write_config(path: Path, figures: dict[str, float], note: str) -> None:
     import textwrap
 
     lines = [CONFIG_BEGIN, *(f"# {line}" for line in textwrap.wrap(note, 116)), "train:", "  learnable:", "    twin:"]
-    lines += [f"      {name}: {value:.6g}" for name, value in figures.items()]
+    lines += [f"      {name}: {_yaml_value(value)}" for name, value in figures.items()]
     path.write_text(text.rstrip("\n") + "\n" + "\n".join(lines + [CONFIG_END]) + "\n")
 
 
@@ -509,7 +566,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from decap_diff.paths import PACKAGE_ROOT
     from decap_diff.robots import get_spec
-    from decap_diff.sim.diff import DiffCfg, DiffRollout
+    from decap_diff.sim.diff import CONTACT_LAWS, DiffCfg, DiffRollout
 
     parser = argparse.ArgumentParser(prog="python -m decap_diff.sim.sysid", description=__doc__.split("\n")[0])
     parser.add_argument("overrides", nargs="*", help="Hydra overrides of the training config, e.g. robot=go1 "
@@ -531,6 +588,10 @@ def main(argv: list[str] | None = None) -> int:
                         "drake (the Drake twin of verify/, SAP point contact, at --drake-dt)")
     parser.add_argument("--drake-dt", type=float, default=0.002,
                         help="Drake step [s] with --reference drake (verify/'s default); a divisor of the policy step")
+    parser.add_argument("--contact-law", default="pyramid", choices=CONTACT_LAWS,
+                        help="the twin's contact law (DiffCfg.contact_law): pyramid (MuJoCo's pyramidal soft contact "
+                        "without its added mass, started from the training simulator's own figures, "
+                        "TrainingSimRollout.pyramid_contact_figures) or penalty (Hunt-Crossley, from DiffCfg's defaults)")
     parser.add_argument("--json", default="", help="also write the report to this file")
     parser.add_argument("--write-config", action="store_true",
                         help="write the fitted figures into conf/robot/<robot>.yaml (train.learnable.twin)")
@@ -557,6 +618,11 @@ def main(argv: list[str] | None = None) -> int:
         sim = TrainingSimRollout(spec, sim_cfg)
     steps = int(round(args.horizon / args.dt))
     step_figures = training_step_figures(sim_cfg, args.dt)
+    law = {"contact_law": args.contact_law, "contact_impedance": None}
+    derived = {}
+    if args.contact_law == "pyramid" and args.reference == "mujoco":
+        derived = sim.pyramid_contact_figures()
+        law["contact_impedance"] = derived.pop("contact_impedance")
     twin = DiffRollout(spec, DiffCfg(device="cpu", world_count=args.worlds, dt=args.dt, steps=steps,
                                      control_substeps=int(round(sim_cfg.control_dt / args.dt)),
                                      loss_every=step_figures["loss_every"]))
@@ -576,15 +642,23 @@ def main(argv: list[str] | None = None) -> int:
                  joint_damping=float(np.mean([j.damping for j in spec.actuated_joints])),
                  joint_friction=float(np.mean([j.friction for j in spec.actuated_joints])),
                  friction_velocity=0.05)
+    start.update(derived)
+    twin.set_figures(**law)  # the law is the twin's, not a fitted figure
+    derived_rows = None
+    if derived:
+        twin.set_figures(**start)
+        log.info("pyramid contact with the training simulator's own figures, not fitted")
+        derived_rows = {"figures": dict(start, **law), **_evaluate(held_out, WEIGHTS)}
     if args.start:
-        start = json.loads(Path(args.start).read_text())["after"]["figures"]
+        start = {name: value for name, value in json.loads(Path(args.start).read_text())["after"]["figures"].items()
+                 if name in FITTED}
 
     def objective(figures: dict[str, float]) -> float:
         twin.set_figures(**figures)
         return float(np.mean([fit_set.joint_rmse(w) for w in fit_weights]))
 
     fit_start = time.perf_counter()
-    fixed = {}
+    fixed = {"contact_kf": start["contact_kf"]} if args.contact_law == "pyramid" else {}  # the pyramid's is mu² kd / 2
     for item in args.fix:
         name, _, value = item.partition("=")
         if name not in FITTED:
@@ -595,6 +669,8 @@ def main(argv: list[str] | None = None) -> int:
     fitted, history = fit(lambda figures: objective(dict(figures, **fixed)), start, names=names, step=args.step,
                           max_evaluations=args.evaluations)
     fitted = {name: dict(fitted, **fixed)[name] for name in FITTED}
+    if args.contact_law != "penalty":
+        fitted.update(law)
     fit_s = time.perf_counter() - fit_start
     twin.set_figures(**fitted)
     log.info("after (fitted)")
@@ -614,9 +690,11 @@ def main(argv: list[str] | None = None) -> int:
         "acceptance": {"joint_rmse_rad": 0.01, "ratio": [0.8, 1.25]},
         "before": {"figures": before_figures, "note": "DiffCfg defaults: torque every 0.5 ms, no lead, no armature "
                    "floor, no joint friction", **before},
-        "matched_step": {"figures": start, **matched},
+        "matched_step": {"figures": before_figures, **matched},
+        **({"derived": derived_rows} if derived_rows else {}),
         "after": {"figures": fitted, **after},
-        "fit": {"weights": fit_weights, "evaluations": len(history), "start": args.start or "defaults",
+        "fit": {"weights": fit_weights, "evaluations": len(history),
+                "start": args.start or ("the training simulator's figures" if derived else "defaults"),
                 "step": args.step, "fixed": fixed, "objective_start": history[0][1],
                 "objective_best": min(v for _, v in history), "wall_s": fit_s},
         "wall_s": time.perf_counter() - start_time,

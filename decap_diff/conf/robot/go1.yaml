@@ -20,16 +20,18 @@ env:
     stages: [torque]    # the position stage (the teacher) trains on the nominal robot
 # --- calibrated twin: written by python -m decap_diff.sim.sysid, do not edit by hand ---
 # fitted to MuJoCo-Warp (16 states, 0.1 s; experiments/sysid/results/go1_cpu.json); held-out, w = 1, 0.5, 0.1, 0.02:
-# dL/dw twin/MuJoCo 0.99, 1.00, 0.94, 0.91, joint RMSE 0.0039, 0.0051, 0.0129, 0.0148 rad
+# dL/dw twin/MuJoCo 1.00, 1.04, 0.97, 1.02, joint RMSE 0.0027, 0.0033, 0.0077, 0.0086 rad
 train:
   learnable:
     twin:
-      contact_ke: 8433.93
-      contact_kd: 200
-      contact_kf: 424.741
-      contact_mu: 0.788881
-      armature_scale: 1.18921
-      joint_damping: 0
+      contact_ke: 6141.98
+      contact_kd: 676.348
+      contact_kf: 500
+      contact_mu: 1
+      armature_scale: 1
+      joint_damping: 0.01
       joint_friction: 0.2
       friction_velocity: 0.18803
+      contact_law: pyramid
+      contact_impedance: [0.9, 0.95, 0.001, 0.5, 2]
 # --- end of calibrated twin ---

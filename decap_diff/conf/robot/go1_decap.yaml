@@ -17,16 +17,18 @@ sim:
   min_armature: 0.005
 # --- calibrated twin: written by python -m decap_diff.sim.sysid, do not edit by hand ---
 # fitted to MuJoCo-Warp (16 states, 0.1 s; experiments/sysid/results/go1_decap_cpu.json); held-out, w = 1, 0.5, 0.1,
-# 0.02: dL/dw twin/MuJoCo 0.97, 1.01, 0.99, 0.99, joint RMSE 0.0044, 0.0051, 0.0094, 0.0133 rad
+# 0.02: dL/dw twin/MuJoCo 0.99, 1.02, 0.95, 0.99, joint RMSE 0.0029, 0.0046, 0.0069, 0.0096 rad
 train:
   learnable:
     twin:
-      contact_ke: 8433.93
-      contact_kd: 225
-      contact_kf: 360.157
-      contact_mu: 0.88819
+      contact_ke: 11052
+      contact_kd: 633.897
+      contact_kf: 500
+      contact_mu: 1.06108
       armature_scale: 1
       joint_damping: 0
       joint_friction: 0
-      friction_velocity: 0.0359051
+      friction_velocity: 0.05
+      contact_law: pyramid
+      contact_impedance: [0.9, 0.95, 0.001, 0.5, 2]
 # --- end of calibrated twin ---
