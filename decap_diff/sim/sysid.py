@@ -1,16 +1,17 @@
 """The calibrated twin: fit the differentiable rollout's physical figures to the training simulator.
 
 The learnable schedule takes dL/dw from a Featherstone rollout (``sim/diff.py``) while the policy trains in
-MuJoCo-Warp (``sim/env.py``). The two differ: penalty contact at dt 0.5 ms against soft constraints at dt 5 ms with
-the torque law evaluated once per 5 ms step, MuJoCo's joint friction (a constraint) and the training simulator's
-armature floor (``sim.min_armature``). This module
+MuJoCo-Warp (``sim/env.py``). The two differ: a force law of contact at dt 0.5 ms against soft constraints at dt 5 ms
+(whose added mass no force law has) with the torque law evaluated once per 5 ms step, MuJoCo's joint friction (a
+constraint) and the training simulator's armature floor (``sim.min_armature``). This module
 
 1. rolls the training simulator itself (a :class:`~decap_diff.sim.env.LeggedEnv` on the CPU, its model, solver and
    states, driven with the same DecAP torque kernel as the twin) from training-like states
    (:func:`training_states`: robots settled under the prior with random policy torques, then perturbed);
 2. fits the twin's contact stiffness, damping, friction slope and coefficient, armature scale, joint damping and
-   (smoothed) joint friction to those rollouts by a derivative-free search on the joint-angle RMSE
-   (:func:`fit`), with the twin's torque held over the training simulator's step and its loss sampled at the
+   (smoothed) joint friction to those rollouts by a derivative-free search on the joint-angle RMSE (:func:`fit`),
+   by default under the ``"pyramid"`` contact law (MuJoCo's own, without its added mass) from the figures MuJoCo's
+   model implies (:meth:`TrainingSimRollout.pyramid_contact_figures`), with the twin's torque held over the training simulator's step and its loss sampled at the
    same instants (``DiffCfg.torque_hold``, ``DiffCfg.loss_every``);
 3. measures, on held-out states, the joint RMSE and the ratio of the twin's tape gradient dL/dw to central
    differences of the same loss in MuJoCo-Warp (:func:`gradient_ratios`), before and after.

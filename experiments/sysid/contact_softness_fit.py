@@ -12,7 +12,9 @@ joint RMSE per weight before and after. If the penalty contact's misfit of MuJoC
 the refitted twin's error falls with a stiffer MuJoCo contact and grows with a softer one. ``--impedance D`` also sets
 MuJoCo's contact impedance (``geom_solimp`` d0 and d_width) to D: a soft constraint of impedance d acts on a foot of
 effective mass m like a penalty plus an added mass ``m d / (1 - d)`` along the normal, which the twin lacks: if that
-were the rest, the penalty would fit a lower d better (``experiments/sysid/README.md`` has the outcome: it does not).
+were the rest, the penalty would fit a lower d better (``experiments/sysid/README.md`` has the outcome: it did not,
+but that d changed MuJoCo's spring and damper too; ``mujoco_added_mass.py`` holds them). The committed results ran
+on the penalty twin committed then; the robot's calibrated twin is now the ``"pyramid"`` one.
 ``--cone elliptic`` gives MuJoCo an elliptic friction cone, isotropic like the twin's capped friction, instead of
 training's four-sided pyramid.
 """
