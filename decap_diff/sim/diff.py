@@ -61,11 +61,12 @@ The calibrated twin (``decap_diff.sim.sysid``): against MuJoCo-Warp, the trainin
 differ most in contact. MuJoCo's soft constraint pushes each pyramid edge with ``D (a_ref - a)``: a spring and a
 damper, which the ``"pyramid"`` law has with MuJoCo's own figures (``TrainingSimRollout.pyramid_contact_figures``),
 and an added mass ``D`` on the contact, which no force law can have (``experiments/sysid/README.md``). They differ
-also in three things a fit does not need to find: MuJoCo evaluates the torque law once per 5 ms step (``torque_hold``), its semi-implicit Euler lets the joint
-angles lead the continuous motion by half a step (``position_lead``), and it has joint friction (0.2 N·m on Go1;
-``joint_friction``, smoothed) and the training config's armature floor (``min_armature``). In the air, with those
-three, the twin follows MuJoCo to 2-4 mrad over 0.1 s (6-20 mrad without); the fitted contact figures live in the
-robot's config (``train.learnable.twin``), which :class:`decap_diff.learnable.ScheduleUpdater` reads.
+also in three things a fit does not need to find: MuJoCo evaluates the torque law once per 5 ms step
+(``torque_hold``), its semi-implicit Euler lets the joint angles lead the continuous motion by half a step
+(``position_lead``), and it has joint friction (0.2 N·m on Go1; ``joint_friction``, smoothed) and the training
+config's armature floor (``min_armature``). In the air, with those three, the twin follows MuJoCo to 2-4 mrad over
+0.1 s (6-20 mrad without); the fitted contact figures live in the robot's config (``train.learnable.twin``), which
+:class:`decap_diff.learnable.ScheduleUpdater` reads.
 
 Entry point: ``python -m decap_diff.sim.diff --check [--robot go1] [--worlds 2] [--steps 200] [--dt 0.0005]
 [--device cpu] [--json FILE]`` compares tape gradients with central finite differences of the same forward and

@@ -11,8 +11,9 @@ constraint) and the training simulator's armature floor (``sim.min_armature``). 
 2. fits the twin's contact stiffness, damping, friction slope and coefficient, armature scale, joint damping and
    (smoothed) joint friction to those rollouts by a derivative-free search on the joint-angle RMSE (:func:`fit`),
    by default under the ``"pyramid"`` contact law (MuJoCo's own, without its added mass) from the figures MuJoCo's
-   model implies (:meth:`TrainingSimRollout.pyramid_contact_figures`), with the twin's torque held over the training simulator's step and its loss sampled at the
-   same instants (``DiffCfg.torque_hold``, ``DiffCfg.loss_every``);
+   model implies (:meth:`TrainingSimRollout.pyramid_contact_figures`), with the twin's torque held over the
+   training simulator's step and its loss sampled at the same instants (``DiffCfg.torque_hold``,
+   ``DiffCfg.loss_every``);
 3. measures, on held-out states, the joint RMSE and the ratio of the twin's tape gradient dL/dw to central
    differences of the same loss in MuJoCo-Warp (:func:`gradient_ratios`), before and after.
 
@@ -592,7 +593,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--contact-law", default="pyramid", choices=CONTACT_LAWS,
                         help="the twin's contact law (DiffCfg.contact_law): pyramid (MuJoCo's pyramidal soft contact "
                         "without its added mass, started from the training simulator's own figures, "
-                        "TrainingSimRollout.pyramid_contact_figures) or penalty (Hunt-Crossley, from DiffCfg's defaults)")
+                        "TrainingSimRollout.pyramid_contact_figures) or penalty (Hunt-Crossley, from DiffCfg's "
+                        "defaults)")
     parser.add_argument("--json", default="", help="also write the report to this file")
     parser.add_argument("--write-config", action="store_true",
                         help="write the fitted figures into conf/robot/<robot>.yaml (train.learnable.twin)")

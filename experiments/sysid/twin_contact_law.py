@@ -26,7 +26,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
 from mujoco_added_mass import matched_solref
 
 WEIGHTS = (1.0, 0.1, 0.02)
