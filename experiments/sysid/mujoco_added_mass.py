@@ -4,17 +4,18 @@
 
 MuJoCo's soft contact row pushes with ``f = D (a_ref - a)``, ``a_ref = -k d r - b v``, ``D = d / ((1 - d) w)``
 (``mujoco_warp/_src/constraint.py``: impedance d, the row's inverse weight w, penetration r, normal speed v, the
-row's acceleration a): a spring of stiffness ``D k d``, a damper ``D b``, and an added mass ``D`` on the
-contact. A force law of contact, as the twin's, has the spring and the damper only. This rolls the training
-simulator (16 worlds, the held-out states of seed 1, 0.1 s, the DecAP law at w = 1, 0.1, 0.02) at a constant
-impedance d with ``k`` and ``b`` given directly (solref's negative form) such that ``D k d`` and ``D b`` stay
-those of training at its full impedance 0.95 (``k d / (1 - d) = 50000 s⁻²``, ``b d / (1 - d) = 2000 s⁻¹`` times
-1/w), and compares its joints with the unchanged simulator's: only the added mass changes, from 19/w in training to d / (1 - d) / w. With ``--fine-dt`` both run at that
-step (the DecAP torque held over each 5 ms training step), where MuJoCo's own step error is small and the stiff
-low-impedance contacts stay stable (at the training step they do not below d = 0.8), and each variant is also
-compared with the training simulator at its own step, read half a training step ahead as the twin reads it
-(``DiffCfg.position_lead``, as ``mujoco_step_floor.py``): at a low impedance that is a penalty contact with MuJoCo's
-spring and damper inside MuJoCo's own dynamics, about the closest a penalty-contact twin can come.
+row's acceleration a): a spring of stiffness ``D k d``, a damper ``D b``, and an added mass ``D`` on the contact. A
+force law of contact, as the twin's, has the spring and the damper only. This rolls the training simulator (16
+worlds, the held-out states of seed 1, 0.1 s, the DecAP law at w = 1, 0.1, 0.02) at a constant impedance d with
+``k`` and ``b`` given directly (solref's negative form) such that ``D k d`` and ``D b`` stay those of training at
+its full impedance 0.95 (``k d / (1 - d) = 50000 s⁻²``, ``b d / (1 - d) = 2000 s⁻¹`` times 1/w), and compares its
+joints with the unchanged simulator's: only the added mass changes, from 19/w in training to d / (1 - d) / w. With
+``--fine-dt`` both run at that step (the DecAP torque held over each 5 ms training step), where MuJoCo's own step
+error is small and the stiff low-impedance contacts stay stable (at the training step they do not below d = 0.8),
+and each variant is also compared with the training simulator at its own step, read half a training step ahead as
+the twin reads it (``DiffCfg.position_lead``, as ``mujoco_step_floor.py``): at a low impedance that is a penalty
+contact with MuJoCo's spring and damper inside MuJoCo's own dynamics, about the closest a penalty-contact twin can
+come.
 """
 
 from __future__ import annotations
