@@ -215,20 +215,15 @@ def test_random_directions_match_central_differences(spec):
     assert rollout.cfg.contact_ke == calibrated_twin_cfg("go1", 0.05).contact_ke  # the differences put it back
 
 
-@pytest.mark.parametrize(("depth", "v_normal", "v_slide", "force_x", "force_z"), [
-    (0.002, -0.1, 0.01, -5.0, 50.0),  # pressing in: spring 40 N + damper 10 N; sticking: kf * 0.01 m/s = 5 N
-    (0.002, 0.1, 0.01, -5.0, 30.0),  # lifting off: the damper subtracts (Newton's compression-only one gave 40 N)
-    (0.002, 0.5, 0.01, 0.0, 0.0),  # lifting fast: 40 - 50 N would pull; the contact lets go
-    (0.002, -0.1, 1.0, -50.0, 50.0),  # sliding: kf * 1 m/s = 500 N is past mu * 50 N
-    (0.0005, -1.0, 0.0, 0.0, 35.0),  # touching down: spring 10 N + a quarter of the damper's 100 N (0.5 of 2 mm)
-    (0.004, -0.1, 0.0, 0.0, 100.0),  # deeper: spring 80 N + twice the damper's 10 N
-])
-def test_contact_kernel_by_hand(depth, v_normal, v_slide, force_x, force_z):
-    # A sphere foot (radius 2 cm) ``depth`` into the ground: ke 2e4 N/m, kd 100 N·s/m at 2 mm (in proportion to the
-    # depth), kf 500 N·s/m, mu 1; both shapes carry the figures (the kernel takes their mean).
+def contact_wrench(depth: float, v_normal: float, v_slide: float, kd: float, law: str = "penalty",
+                   solimp=None) -> np.ndarray:
+    """The wrench ``penalty_contact_kernel`` puts on a sphere foot (radius 2 cm, centre of mass at its centre)
+    ``depth`` into the ground, moving at (v_slide, 0, v_normal): ke 2e4 N/m, ``kd``, kf 500 N·s/m, mu 1, damping depth
+    2 mm; both shapes carry the figures (the kernel takes their mean). Capacity 2, count 1: the second thread must do
+    nothing."""
     import warp as wp
 
-    from decap_diff.sim.diff import NO_IMPEDANCE_RAMP, penalty_contact_kernel, vec5
+    from decap_diff.sim.diff import CONTACT_LAWS, NO_IMPEDANCE_RAMP, penalty_contact_kernel, vec5
 
     def array(values, dtype):
         return wp.array(values, dtype=dtype, device="cpu")
@@ -238,17 +233,33 @@ def test_contact_kernel_by_hand(depth, v_normal, v_slide, force_x, force_z):
         array([wp.transform((0.0, 0.0, 0.02 - depth), wp.quat_identity())], wp.transform),
         array([wp.spatial_vector(v_slide, 0.0, v_normal, 0.0, 0.0, 0.0)], wp.spatial_vector),
         array([(0.0, 0.0, 0.0)], wp.vec3),
-        array([2e4, 2e4], float), array([100.0, 100.0], float), array([500.0, 500.0], float),
+        array([2e4, 2e4], float), array([kd, kd], float), array([500.0, 500.0], float),
         array([1.0, 1.0], float), array([0, -1], int),
         array([1], int), array([(0.0, 0.0, 0.0)] * 2, wp.vec3), array([(0.0, 0.0, 0.0)] * 2, wp.vec3),
         array([(0.0, 0.0, -1.0)] * 2, wp.vec3),  # from the foot (shape 0) to the ground (shape 1)
         array([0, 0], int), array([-1, -1], int), array([0.02, 0.02], float), array([0.0, 0.0], float), 0.002,
-        0, vec5(*NO_IMPEDANCE_RAMP),
-    ])  # capacity 2, count 1: the second thread must do nothing
-    wrench = body_f.numpy()[0]
+        CONTACT_LAWS.index(law), vec5(*(solimp or NO_IMPEDANCE_RAMP)),
+    ])
+    return body_f.numpy()[0]
+
+
+def assert_push(wrench: np.ndarray, force_x: float, force_z: float) -> None:
     np.testing.assert_allclose(wrench[:3], [force_x, 0.0, force_z], atol=1e-3)
     # torque about the centre of mass: the contact point 2 cm below the sphere's centre, (0, 0, -0.02) x force
     np.testing.assert_allclose(wrench[3:], [0.0, -0.02 * force_x, 0.0], atol=1e-4)
+
+
+@pytest.mark.parametrize(("depth", "v_normal", "v_slide", "force_x", "force_z"), [
+    (0.002, -0.1, 0.01, -5.0, 50.0),  # pressing in: spring 40 N + damper 10 N; sticking: kf * 0.01 m/s = 5 N
+    (0.002, 0.1, 0.01, -5.0, 30.0),  # lifting off: the damper subtracts (Newton's compression-only one gave 40 N)
+    (0.002, 0.5, 0.01, 0.0, 0.0),  # lifting fast: 40 - 50 N would pull; the contact lets go
+    (0.002, -0.1, 1.0, -50.0, 50.0),  # sliding: kf * 1 m/s = 500 N is past mu * 50 N
+    (0.0005, -1.0, 0.0, 0.0, 35.0),  # touching down: spring 10 N + a quarter of the damper's 100 N (0.5 of 2 mm)
+    (0.004, -0.1, 0.0, 0.0, 100.0),  # deeper: spring 80 N + twice the damper's 10 N
+])
+def test_contact_kernel_by_hand(depth, v_normal, v_slide, force_x, force_z):
+    # The "penalty" law: kd 100 N·s/m at 2 mm, in proportion to the depth.
+    assert_push(contact_wrench(depth, v_normal, v_slide, kd=100.0), force_x, force_z)
 
 
 RAMP = (0.9, 0.95, 0.001, 0.5, 2.0)  # the training simulator's solimp
@@ -265,33 +276,12 @@ RAMP = (0.9, 0.95, 0.001, 0.5, 2.0)  # the training simulator's solimp
     (0.0015, 0.0, 0.0, RAMP, 0.0, 30.0),  # past the ramp's 1 mm: full impedance, 2e4 x 1.5 mm
 ])
 def test_pyramid_contact_by_hand(depth, v_normal, v_slide, solimp, force_x, force_z):
-    # The "pyramid" law: a sphere foot (radius 2 cm) ``depth`` into the ground, ke 2e4 N/m and kd 400 N·s/m over
-    # the four edges n ± t_i (5000 N/m and 100 N·s/m each), mu 1, normal +z, so t_1 = y and t_2 = n x t_1 = -x.
-    # Creeping at v_x: the edge n + t_2 = (-1, 0, 1) sees v_e = -v_x, n - t_2 = (1, 0, 1) sees +v_x: a friction of
-    # 2 x 100 x v_x = mu² kd / 2 x v_x. On the ramp, MuJoCo's d(x = 0.5 = mid) = 0.9 + 0.05 x 0.5²/0.5 = 0.925 scales
-    # the spring by (0.925² / 0.075) / (0.95² / 0.05) = 11.40833 / 18.05 = 0.632040.
-    import warp as wp
-
-    from decap_diff.sim.diff import CONTACT_LAWS, NO_IMPEDANCE_RAMP, penalty_contact_kernel, vec5
-
-    def array(values, dtype):
-        return wp.array(values, dtype=dtype, device="cpu")
-
-    body_f = wp.zeros(1, dtype=wp.spatial_vector, device="cpu")
-    wp.launch(penalty_contact_kernel, dim=2, device="cpu", outputs=[body_f], inputs=[
-        array([wp.transform((0.0, 0.0, 0.02 - depth), wp.quat_identity())], wp.transform),
-        array([wp.spatial_vector(v_slide, 0.0, v_normal, 0.0, 0.0, 0.0)], wp.spatial_vector),
-        array([(0.0, 0.0, 0.0)], wp.vec3),
-        array([2e4, 2e4], float), array([400.0, 400.0], float), array([500.0, 500.0], float),
-        array([1.0, 1.0], float), array([0, -1], int),
-        array([1], int), array([(0.0, 0.0, 0.0)] * 2, wp.vec3), array([(0.0, 0.0, 0.0)] * 2, wp.vec3),
-        array([(0.0, 0.0, -1.0)] * 2, wp.vec3),
-        array([0, 0], int), array([-1, -1], int), array([0.02, 0.02], float), array([0.0, 0.0], float), 0.002,
-        CONTACT_LAWS.index("pyramid"), vec5(*(solimp or NO_IMPEDANCE_RAMP)),
-    ])
-    wrench = body_f.numpy()[0]
-    np.testing.assert_allclose(wrench[:3], [force_x, 0.0, force_z], atol=1e-3)
-    np.testing.assert_allclose(wrench[3:], [0.0, -0.02 * force_x, 0.0], atol=1e-4)
+    # The "pyramid" law: ke 2e4 N/m and kd 400 N·s/m over the four edges n ± t_i (5000 N/m and 100 N·s/m each), mu 1,
+    # normal +z, so t_1 = y and t_2 = n x t_1 = -x. Creeping at v_x: the edge n + t_2 = (-1, 0, 1) sees v_e = -v_x,
+    # n - t_2 = (1, 0, 1) sees +v_x: a friction of 2 x 100 x v_x = mu² kd / 2 x v_x (kf is not read). On the ramp,
+    # MuJoCo's d(x = 0.5 = mid) = 0.9 + 0.05 x 0.5²/0.5 = 0.925 scales the spring by (0.925² / 0.075) / (0.95² / 0.05)
+    # = 11.40833 / 18.05 = 0.632040.
+    assert_push(contact_wrench(depth, v_normal, v_slide, kd=400.0, law="pyramid", solimp=solimp), force_x, force_z)
 
 
 def test_pose_gradients_through_contact_forces(spec):
