@@ -520,9 +520,9 @@ def pyramid_force(n: wp.vec3, v: wp.vec3, p: float, ke: float, kd: float, mu: fl
     normal and a viscous friction ``mu² kd / 2`` along each tangent; a sliding contact leans on the edges facing
     the slip, which caps the friction at ``mu`` times the push per tangent. One change to MuJoCo's: the damper
     grows over the first ``damping_depth`` [m] of penetration instead of jumping to ``B s_b v_e`` at touchdown,
-    which a tape cannot differentiate (the calibrated Go1 twin dropped onto the ground: tape against central
-    differences up to 119 % off without it, within 3-5 % with 0.5 mm, as the penalty law; the twin's motion moves
-    by 0.0005 rad).
+    which a tape cannot differentiate (the calibrated Go1 twin dropped onto the ground, three random directions:
+    tape against central differences up to 119 % off without it; with 0.5 mm at most 1.9-4.8 %, the penalty law
+    2.7-7.6 %; the onset moves the twin's held-out joint RMSE by 0.0005 rad at w = 0.02).
     """
     scale = impedance_scales(p, solimp)
     spring = 0.25 * ke * scale[0] * p
