@@ -152,6 +152,11 @@ def test_set_figures_refuses_unknown_names_and_bad_values(twin):
         twin.set_figures(contact_stiffness=1.0)
     with pytest.raises(ValueError, match="joint_friction"):
         twin.set_figures(joint_friction=-1.0)
+    with pytest.raises(ValueError, match="contact_law must be one of penalty, pyramid"):
+        twin.set_figures(contact_law="soft")
+    with pytest.raises(ValueError, match="contact_impedance must be MuJoCo's solimp"):
+        twin.set_figures(contact_law="pyramid", contact_impedance=(0.9, 0.95))
+    assert twin.cfg.contact_law == "penalty"  # a refused change leaves the twin as it was
 
 
 @pytest.mark.parametrize("robot", ["go1", "go1_decap"])
