@@ -109,6 +109,15 @@ def test_pyramid_contact_figures_are_mujocos_own_rows(sim):
     assert figures["contact_mu"] == 1.0 and figures["contact_impedance"] == pytest.approx([0.9, 0.95, 0.001, 0.5, 2])
 
 
+def test_finer_holds_the_torque_over_the_training_step(sim):
+    # 5 ms training steps at 0.5 ms: ten fine steps per training step, forty per 20 ms policy step
+    fine = sim.finer(0.0005)
+    assert (fine.dt, fine.torque_hold, fine.sim_cfg.decimation) == (0.0005, 10, 40)
+    assert fine.sim_cfg.world_count == sim.world_count and fine.sim_cfg.min_armature == sim.sim_cfg.min_armature
+    with pytest.raises(ValueError, match="divide the training step"):
+        sim.finer(0.003)
+
+
 def test_comparison_refuses_a_twin_sampled_off_the_training_step(spec, sim):
     from decap_diff.sim.diff import DiffCfg, DiffRollout
 

@@ -292,7 +292,7 @@ class DiffCfg:
         """``contact_damping_depth``, or the contact law's default (:data:`DAMPING_DEPTH`) [m]."""
         if self.contact_damping_depth is not None:
             return self.contact_damping_depth
-        return DAMPING_DEPTH.get(self.contact_law, DAMPING_DEPTH["penalty"])
+        return DAMPING_DEPTH[self.contact_law]
 
     @property
     def horizon(self) -> float:
@@ -1180,6 +1180,9 @@ class DiffRollout:
         (W,) for contact figures, (W, J) for joint figures, (W, B) for masses).
         """
         cfg, model, spec, W = self.cfg, self.model, self.spec, self.world_count
+        # the contact kernel's law arguments, once per change rather than per physics step
+        self._contact_law_args = (cfg.damping_depth, CONTACT_LAWS.index(cfg.contact_law),
+                                  vec5(*(cfg.contact_impedance or NO_IMPEDANCE_RAMP)))
         overrides = overrides or {}
         mu = spec.friction if cfg.contact_mu is None else cfg.contact_mu
         robot = self._shape_world >= 0
@@ -1444,9 +1447,7 @@ class DiffRollout:
                           model.shape_material_kd, model.shape_material_kf, model.shape_material_mu, model.shape_body,
                           c.rigid_contact_count, c.rigid_contact_point0, c.rigid_contact_point1,
                           c.rigid_contact_normal, c.rigid_contact_shape0, c.rigid_contact_shape1,
-                          c.rigid_contact_margin0, c.rigid_contact_margin1, cfg.damping_depth,
-                          CONTACT_LAWS.index(cfg.contact_law),
-                          vec5(*(cfg.contact_impedance or NO_IMPEDANCE_RAMP))],
+                          c.rigid_contact_margin0, c.rigid_contact_margin1, *self._contact_law_args],
                   outputs=[state_in.body_f], device=self.device)
         self.solver.step(state_in, state_out, control, None, self.cfg.dt)
         if tape is not None:

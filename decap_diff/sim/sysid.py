@@ -222,6 +222,20 @@ class TrainingSimRollout(ReferenceRollout):
             model.geom_solimp.assign(solimp)
         return before
 
+    def finer(self, dt: float) -> TrainingSimRollout:
+        """This simulator at a finer physics step ``dt`` [s], the DecAP torque held over each of this one's steps
+        (as the twin holds it): ``torque_hold`` fine steps make one step here, and policy steps stay as they are.
+
+        Raises:
+            ValueError: If ``dt`` does not divide this simulator's step at least twice.
+        """
+        ratio = round(self.dt / dt)
+        if ratio < 2 or abs(ratio * dt - self.dt) > 1e-9:
+            raise ValueError(f"step {dt} s must divide the training step {self.dt} s at least twice")
+        cfg = self.sim_cfg
+        return TrainingSimRollout(self.spec, dataclasses.replace(cfg, dt=dt, decimation=cfg.decimation * ratio),
+                                  torque_hold=ratio * self.torque_hold)
+
     def pyramid_contact_figures(self) -> dict:
         """The twin's ``"pyramid"`` contact figures that reproduce this simulator's foot contacts, added mass aside.
 

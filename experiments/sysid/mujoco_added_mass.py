@@ -21,7 +21,6 @@ come.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 
 import numpy as np
@@ -52,20 +51,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from decap_diff.sim.model import FREE_COORDS, FREE_DOFS
-    from decap_diff.sim.sysid import TrainingSimRollout, cpu_training_sim, emit_report, training_states
+    from decap_diff.sim.sysid import cpu_training_sim, emit_report, training_states
 
     spec, sim = cpu_training_sim(args.overrides)
     training = sim
     scenario = training_states(sim, 1, 0.1)  # the held-out states of decap_diff.sim.sysid, in the training step
     dt = sim.sim_cfg.dt
-    ratio = 1
     if args.fine_dt:
-        ratio = round(dt / args.fine_dt)
-        if ratio < 2 or abs(ratio * args.fine_dt - dt) > 1e-9:
-            parser.error(f"--fine-dt {args.fine_dt}: must divide the training step {dt} s at least twice")
-        sim = TrainingSimRollout(spec, dataclasses.replace(sim.sim_cfg, dt=args.fine_dt,
-                                                           decimation=sim.sim_cfg.decimation * ratio),
-                                 torque_hold=ratio)
+        try:
+            sim = sim.finer(args.fine_dt)
+        except ValueError as error:
+            parser.error(f"--fine-dt: {error}")
+    ratio = sim.torque_hold
     steps = round(0.1 / dt) * ratio
     model = sim.env.solver.mjw_model
     solref, solimp = model.geom_solref.numpy().copy(), model.geom_solimp.numpy().copy()

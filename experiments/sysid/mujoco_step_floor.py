@@ -14,7 +14,6 @@ MuJoCo's time discretisation rather than a difference of models.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 
 import numpy as np
@@ -33,15 +32,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from decap_diff.sim.model import FREE_COORDS, FREE_DOFS
-    from decap_diff.sim.sysid import WEIGHTS, TrainingSimRollout, cpu_training_sim, emit_report, training_states
+    from decap_diff.sim.sysid import WEIGHTS, cpu_training_sim, emit_report, training_states
 
     spec, coarse = cpu_training_sim(args.overrides, args.worlds)
     coarse_cfg = coarse.sim_cfg
-    ratio = round(coarse_cfg.dt / args.fine_dt)
-    if ratio < 2 or abs(ratio * args.fine_dt - coarse_cfg.dt) > 1e-9:
-        parser.error(f"--fine-dt {args.fine_dt}: must divide the training step {coarse_cfg.dt} s at least twice")
-    fine = TrainingSimRollout(spec, dataclasses.replace(coarse_cfg, dt=args.fine_dt,
-                                                        decimation=coarse_cfg.decimation * ratio), torque_hold=ratio)
+    try:
+        fine = coarse.finer(args.fine_dt)
+    except ValueError as error:
+        parser.error(f"--fine-dt: {error}")
+    ratio = fine.torque_hold
     for rollout in (coarse, fine):  # the contact settings of experiments/sysid/contact_softness_fit.py
         rollout.set_contact(args.time_constant, args.impedance)
     scenario = training_states(coarse, 1, 0.1)  # the held-out states of decap_diff.sim.sysid

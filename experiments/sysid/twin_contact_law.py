@@ -46,7 +46,6 @@ def main(argv: list[str] | None = None) -> int:
     from decap_diff.sim.sysid import (
         FITTED,
         Comparison,
-        TrainingSimRollout,
         calibrated_twin_cfg,
         cpu_training_sim,
         emit_report,
@@ -55,10 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     spec, training = cpu_training_sim(args.overrides)
-    ratio = 10
-    cfg = training.sim_cfg
-    fine = TrainingSimRollout(spec, dataclasses.replace(cfg, dt=cfg.dt / ratio, decimation=cfg.decimation * ratio),
-                              torque_hold=ratio)
+    fine = training.finer(training.dt / 10)
+    ratio = fine.torque_hold
 
     class FineSim:
         """The fine MuJoCo-Warp as a Comparison sees a training simulator: its states after each 5 ms."""
