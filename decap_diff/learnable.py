@@ -12,7 +12,9 @@ step and reads its figures from ``train.learnable.twin`` (fitted by ``python -m 
 The reference follows each world's episode step over the horizon, and with ``train.learnable.closed_loop`` (the
 default) the actor acts at every policy step on the twin's observation (its torque an input of the tape: dL/dw
 includes the policy's reaction, not its derivative w.r.t. the state), built from device tensors of the twin's state
-without a host round trip; otherwise its current action is held.
+without a host round trip; otherwise its current action is held. With ``train.learnable.gains`` the same rollout
+also differentiates w.r.t. the prior's gains, and :class:`~decap_diff.priors.gains.LearnableGains` steps on their
+relative gradients too.
 """
 
 from __future__ import annotations
@@ -116,8 +118,12 @@ class ScheduleUpdater:
 
         return policy
 
-    def update(self, actor, schedule) -> dict[str, float]:
-        """One schedule update from the current policy; returns scalars for TensorBoard."""
+    def update(self, actor, schedule, gains=None) -> dict[str, float]:
+        """One schedule update from the current policy; returns scalars for TensorBoard.
+
+        With ``gains`` (a :class:`~decap_diff.priors.gains.LearnableGains`), the same rollout also gives dL/dKp and
+        dL/dKd at the gains it holds; they take their step too and the env's prior gains follow.
+        """
         env = self.env
         t0 = time.perf_counter()
         worlds = torch.randperm(env.num_envs, generator=self.generator)[: self.cfg.worlds].to(env.torch_device)
@@ -133,12 +139,21 @@ class ScheduleUpdater:
         policy = self._closed_loop(actor, action, commands) if self.cfg.closed_loop else None
         weight = schedule.weight(env.global_step)
         weights = weight.detach().cpu().numpy() if isinstance(weight, torch.Tensor) else np.array([weight])
-        loss, grads = self.rollout.loss_and_grad(joint_q, joint_qd, q_ref, tau, weights, wrt=("weight",),
-                                                 policy=policy)
+        if gains is None:
+            prior_gains = {}
+        else:
+            kp, kd = gains.gains()
+            prior_gains = {"kp": kp.numpy(), "kd": kd.numpy()}
+        loss, grads = self.rollout.loss_and_grad(joint_q, joint_qd, q_ref, tau, weights,
+                                                 wrt=("weight", *prior_gains), policy=policy, **prior_gains)
         policy = self._closed_loop(actor, action, commands) if self.cfg.closed_loop else None
         prior_free = self.rollout.loss(joint_q, joint_qd, q_ref, tau, np.zeros_like(weights), policy=policy)
-        relative = np.atleast_1d(grads["weight"]) / max(prior_free, 1e-12)
+        scale = 1.0 / max(prior_free, 1e-12)
+        relative = np.atleast_1d(grads["weight"]) * scale
         schedule.update_from_gradient(env.global_step, relative if weights.size > 1 else float(relative[0]))
+        if gains is not None:
+            gains.update_from_gradient(grads["kp"] * scale, grads["kd"] * scale)
+            env.set_pd_gains(*(g.numpy() for g in gains.gains()))
         self._history = (self._history + [relative])[-SNR_WINDOW:]
         out = {"Learnable/loss": loss, "Learnable/loss_prior_free": prior_free,
                "Learnable/update_s": time.perf_counter() - t0}

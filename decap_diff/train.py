@@ -151,6 +151,9 @@ def _ppo_stage(cfg: Config, scale: Scale, run_dir: Path, name: str, env, make_ho
         env.global_step = state["global_step"]
         if env.schedule is not None and state.get("schedule") is not None:
             env.schedule.load_state_dict(state["schedule"])
+        if env.prior_gains is not None and state.get("prior_gains") is not None:
+            env.prior_gains.load_state_dict(state["prior_gains"])
+            env.set_pd_gains(*(g.numpy() for g in env.prior_gains.gains()))
         start = state["iteration"]
         resumed_wall_s = float(state.get("stage_wall_s", 0.0))
         print(f"[{name}] resuming from iteration {start} ({checkpoint})", flush=True)
@@ -263,6 +266,16 @@ def collect(cfg: Config, scale: Scale, run_dir: Path, actor=None):
     return data
 
 
+def _learnable_gains(cfg: Config, env):
+    """The prior's learnable gains (``train.learnable.gains``): one group per joint position within a leg."""
+    from decap_diff.priors.gains import LearnableGains
+
+    spec, learnable = env.spec, cfg.train.learnable
+    return LearnableGains(spec.per_joint(spec.prior_kp), spec.per_joint(spec.prior_kd),
+                          env.joint_groups(env.num_actions // len(spec.feet)), lr=learnable.gain_lr,
+                          bound=learnable.gain_bound, max_step=learnable.gain_max_step)
+
+
 def _schedule_hook(env, alg, cfg: Config, dist: DistInfo = SINGLE, evaluate=None):
     """Between-iteration feedback for the schedule: adaptive gets the tracking error, learnable its gradient
     (under torchrun: the job's tracking error; the learnable schedule steps on rank 0, which broadcasts it).
@@ -287,9 +300,14 @@ def _schedule_hook(env, alg, cfg: Config, dist: DistInfo = SINGLE, evaluate=None
             if updater is None and dist.is_main:
                 updater = ScheduleUpdater(env, cfg.train.learnable)
             if dist.is_main:
-                extra.update(updater.update(alg.actor, schedule))
+                extra.update(updater.update(alg.actor, schedule, env.prior_gains))
             dist.broadcast_state(schedule)
+            if env.prior_gains is not None:
+                dist.broadcast_state(env.prior_gains)
+                env.set_pd_gains(*(g.numpy() for g in env.prior_gains.gains()))
         extra.update({f"Prior/{k}": float(v) for k, v in schedule.log_scalars(env.global_step).items()})
+        if env.prior_gains is not None:
+            extra.update({f"Prior/gains/{k}": v for k, v in env.prior_gains.log_scalars().items()})
         return extra
 
     return hook
@@ -323,6 +341,14 @@ def evaluate_without_prior(cfg: Config, scale: Scale, actor, reference, steps: i
     print(f"[eval] prior removed: {result['falls_per_world']:.2f} falls/world over {steps} steps, "
           f"reward/step {result['reward_per_step']:.4f}, joint RMSE {result['joint_rmse']:.3f} rad", flush=True)
     return result
+
+
+def _prior_gains(env) -> tuple[list[float], list[float]]:
+    """The prior's gains at the end of the torque stage: the learned ones if ``train.learnable.gains``, else the
+    robot's (Kp [N·m/rad], Kd [N·m·s/rad], policy joint order)."""
+    if env.prior_gains is not None:
+        return tuple(g.tolist() for g in env.prior_gains.gains())
+    return env.spec.per_joint(env.spec.prior_kp).tolist(), env.spec.per_joint(env.spec.prior_kd).tolist()
 
 
 def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
@@ -362,8 +388,7 @@ def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
         torque_limits=[j.effort for j in spec.actuated_joints],
         networks=networks,
         deployment_gains=Gains(spec.per_joint(spec.deploy_kp).tolist(), spec.per_joint(spec.deploy_kd).tolist()),
-        prior=PriorSpec(schedule.name, env.prior_weight, spec.per_joint(spec.prior_kp).tolist(),
-                        spec.per_joint(spec.prior_kd).tolist(), env.global_step,
+        prior=PriorSpec(schedule.name, env.prior_weight, *_prior_gains(env), env.global_step,
                         # the optimizer's moments are training state (kept in the checkpoint), not deployment
                         {k: v for k, v in schedule.state_dict().items() if k != "optimizer"}),
         config=OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True),
@@ -497,6 +522,8 @@ def _run_stages(cfg: Config, run_dir: Path, spec, dist, scale: Scale) -> dict:
         schedule = make_schedule(cfg.prior)
         env = LeggedEnv(_env_cfg(cfg, "decap_torque"), _sim_cfg(cfg, scale), reference=reference,
                         schedule=schedule, seed=cfg.train.seed + dist.rank)
+        if cfg.train.learnable.gains:
+            env.prior_gains = _learnable_gains(cfg, env)
         evals_path = run_dir / "torque" / "eval_at.json"  # kept across a resume
         evals = json.loads(evals_path.read_text()) if cfg.resume and evals_path.exists() else {}
 

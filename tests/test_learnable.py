@@ -132,6 +132,28 @@ def test_the_weight_stays_up_where_the_policy_cannot_track_and_falls_where_it_ca
     assert schedule.weight(step) < exponential.weight(step)
 
 
+def test_gains_learn_to_stiffen_the_joints_that_cannot_track(updater_and_env):
+    # The knees' reference is 0.15 rad off and the other joints' is not: the same rollout's dL/dKp says more calf
+    # stiffness tracks better, so the calf's share of the stiffness grows (at the fixed geometric mean), and the
+    # env's prior gains follow.
+    from decap_diff.priors.gains import LearnableGains
+
+    updater, env, schedule = updater_and_env
+    kp0, kd0 = env.spec.per_joint(env.spec.prior_kp), env.spec.per_joint(env.spec.prior_kd)
+    gains = LearnableGains(kp0, kd0, env.joint_groups(3), lr=0.1)
+    try:
+        updater.update(_zero_actor, schedule, gains)
+        a = gains.theta[0]
+        assert gains.update_count == 1 and gains.last_grad[0, 2] < 0
+        assert a[2] > 0 and a[2] > a[0] and a[2] > a[1]
+        assert float(a.sum()) == pytest.approx(0.0, abs=1e-12)
+        kp, kd = gains.gains()
+        np.testing.assert_allclose(env.kp.numpy(), np.broadcast_to(kp.numpy(), env.kp.shape), rtol=1e-6)
+        np.testing.assert_allclose(env.kd.numpy(), np.broadcast_to(kd.numpy(), env.kd.shape), rtol=1e-6)
+    finally:
+        env.set_pd_gains(kp0, kd0)
+
+
 def test_the_horizon_is_capped(updater_and_env):
     from decap_diff.conf.schema import Config, ConfigError, validate
     from decap_diff.learnable import ScheduleUpdater

@@ -517,3 +517,83 @@ def test_torque_law_torch_and_numpy_match_the_warp_kernel():
     torch_out = applied_torque(t["tau_ff"], prior.torque(t["q_t"][None], t["q"][None], t["qd"][None])[0], t["w"],
                                t["lim"], t["k"])
     np.testing.assert_allclose(torch_out.numpy(), out.numpy(), rtol=1e-5, atol=1e-4)
+
+
+# --------------------------------------------------------------------------------------------------- LearnableGains
+
+GROUPS = [0, 1, 2, 0, 1, 2]  # two legs of hip, thigh, calf
+
+
+def _gains(**kwargs):
+    from decap_diff.priors.gains import LearnableGains
+
+    return LearnableGains([20.0] * 6, [0.5] * 6, GROUPS, **kwargs)
+
+
+def test_learnable_gains_start_at_the_nominal_ones() -> None:
+    kp, kd = _gains().gains()
+    assert kp.tolist() == [20.0] * 6 and kd.tolist() == [0.5] * 6
+
+
+def test_learnable_gains_stiffness_step_by_hand() -> None:
+    # dL/dKp = 0.01 at both hips: dL/da_hip = 2 x 20 x 0.01 = 0.4, step lr x 0.4 = 0.04 down, then the mean of a
+    # (-0.04 / 3) is taken out: a = (-0.08 / 3, 0.04 / 3, 0.04 / 3). Kd follows Kp (b = 0, the ratio is kept).
+    gains = _gains(lr=0.1)
+    gains.update_from_gradient([0.01, 0, 0, 0.01, 0, 0], [0.0] * 6)
+    a = torch.tensor([-0.08 / 3, 0.04 / 3, 0.04 / 3], dtype=torch.float64)
+    torch.testing.assert_close(gains.theta[0], a)
+    assert gains.theta[1].tolist() == [0.0, 0.0, 0.0]
+    kp, kd = gains.gains()
+    torch.testing.assert_close(kp, 20.0 * torch.exp(a[GROUPS]))
+    torch.testing.assert_close(kd / kp, torch.full((6,), 0.025, dtype=torch.float64))
+    assert math.prod(kp[:3].tolist()) == pytest.approx(20.0**3)  # the geometric mean stays the nominal one
+
+
+def test_learnable_gains_damping_step_by_hand() -> None:
+    # dL/dKd = 1 at both calves: Kd dL/dKd = 0.5 per calf, so dL/db_calf = dL/da_calf = 1.0; lr 0.1 gives 0.1 = the
+    # max_step, so b_calf = -0.1 and a = (0.1, 0.1, -0.2) / 3 after centring.
+    gains = _gains(lr=0.1, max_step=0.1)
+    gains.update_from_gradient([0.0] * 6, [0, 0, 1.0, 0, 0, 1.0])
+    torch.testing.assert_close(gains.theta[1], torch.tensor([0.0, 0.0, -0.1], dtype=torch.float64))
+    torch.testing.assert_close(gains.theta[0], torch.tensor([0.1, 0.1, -0.2], dtype=torch.float64) / 3)
+    # max_step caps a step: a gradient 100x larger moves no further
+    capped = _gains(lr=0.1, max_step=0.1)
+    capped.update_from_gradient([0.0] * 6, [0, 0, 100.0, 0, 0, 100.0])
+    torch.testing.assert_close(capped.theta, gains.theta)
+
+
+def test_learnable_gains_stay_in_their_box_at_a_fixed_geometric_mean() -> None:
+    from decap_diff.priors.gains import _centred_in_box
+
+    # by hand: (3, 0, 0) into mean 0 and |a| <= log 2: (log 2, -log 2 / 2, -log 2 / 2)
+    limit = math.log(2.0)
+    torch.testing.assert_close(_centred_in_box(torch.tensor([3.0, 0.0, 0.0], dtype=torch.float64), limit),
+                               torch.tensor([limit, -limit / 2, -limit / 2], dtype=torch.float64))
+    gains = _gains(lr=1.0, max_step=0.5, bound=2.0)
+    for _ in range(20):  # push the hip stiffer and every joint more damped, far past the box
+        gains.update_from_gradient([-1.0, 0, 0, -1.0, 0, 0], [-0.1] * 6)
+    kp, kd = gains.gains()
+    assert float(gains.theta.abs().max()) <= limit + 1e-12
+    assert float(gains.theta[0].sum()) == pytest.approx(0.0, abs=1e-12)
+    assert kp[0] == pytest.approx(40.0) and float((kd / kp / 0.025).max()) == pytest.approx(2.0)
+
+
+def test_learnable_gains_skip_a_non_finite_gradient_and_round_trip() -> None:
+    gains = _gains()
+    gains.update_from_gradient([0.01] * 6, [0.1, 0, 0, 0, 0, 0])
+    gains.update_from_gradient([float("nan")] * 6, [0.0] * 6)
+    assert (gains.update_count, gains.skipped_count) == (1, 1)
+    buffer = io.BytesIO()
+    torch.save(gains.state_dict(), buffer)
+    buffer.seek(0)
+    copy = _gains()
+    copy.load_state_dict(torch.load(buffer, weights_only=True))
+    torch.testing.assert_close(copy.theta, gains.theta)
+    assert (copy.update_count, copy.skipped_count) == (1, 1)
+    from decap_diff.priors.gains import LearnableGains
+
+    other = LearnableGains([25.0] * 6, [0.5] * 6, GROUPS)
+    with pytest.raises(ValueError, match="kp0"):
+        other.load_state_dict(gains.state_dict())
+    with pytest.raises(ValueError, match="each with a joint"):
+        LearnableGains([20.0] * 6, [0.5] * 6, [0, 2, 2, 0, 2, 2])

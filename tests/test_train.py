@@ -177,6 +177,38 @@ def test_bundle_actor_reproduces_training_actor_and_onnx(run_dir, network):
     np.testing.assert_allclose(onnx_out, bundle_out.numpy(), rtol=1e-4, atol=1e-5)
 
 
+def test_learned_prior_gains_train_resume_and_export(run_dir, tmp_path, go1_spec):
+    # prior=learnable with train.learnable.gains: every iteration's update moves the gains; the checkpoint keeps
+    # them, a resume carries on from them, and the bundle records the learned gains, not the robot's.
+    from decap_diff.policies.bundle import load_bundle
+    from decap_diff.policies.ppo import load_checkpoint
+
+    folder = tmp_path / "gains"
+    stage = ["stage=torque", f"position_policy={run_dir / 'position' / 'checkpoint.pt'}",
+             f"imitation={run_dir / 'imitation.npz'}", "prior=learnable", "train.learnable.gains=true",
+             "train.learnable.interval=1", "train.learnable.worlds=2", "train.learnable.horizon_s=0.04",
+             "train.eval_steps=0", "train.quality=false", "train.save_interval=1"]
+    result = _train(folder, *stage, "train.iterations=1")
+    assert result.returncode == 0, _log(result)
+    first = load_checkpoint(folder / "torque" / "checkpoint.pt")["prior_gains"]
+    assert first["update_count"] == 1 and float(first["theta"].abs().max()) > 0
+    result = _train(folder, *stage, "train.iterations=2", "resume=true")
+    assert result.returncode == 0, _log(result)
+    assert "[torque] resuming from iteration 1" in result.stdout, _log(result)
+    state = load_checkpoint(folder / "torque" / "checkpoint.pt")["prior_gains"]
+    assert state["update_count"] == 2 and not torch.equal(state["theta"], first["theta"])
+    from decap_diff.priors.gains import LearnableGains
+
+    gains = LearnableGains(go1_spec.per_joint(go1_spec.prior_kp), go1_spec.per_joint(go1_spec.prior_kd),
+                           [0, 1, 2] * 4)
+    gains.load_state_dict(state)
+    prior = load_bundle(folder / "policy.pt").prior
+    kp, kd = gains.gains()
+    np.testing.assert_allclose(prior.kp, kp.numpy(), rtol=1e-12)
+    np.testing.assert_allclose(prior.kd, kd.numpy(), rtol=1e-12)
+    assert not np.allclose(prior.kp, go1_spec.per_joint(go1_spec.prior_kp))
+
+
 # --- resume -----------------------------------------------------------------------------------------------------------
 
 
@@ -225,6 +257,7 @@ def test_resume_after_a_kill(tmp_path):
         ("stage=bogus", ["stage='bogus': valid: position, collect, torque, all"]),
         # checked before any env is built: today's -0.005 trained 1-step episodes and exited 0
         ("sim.dt=-0.005", ["invalid configuration", "sim.dt=-0.005: must be > 0"]),
+        ("train.learnable.gains=true", ["train.learnable.gains=True", "needs prior=learnable (not exponential)"]),
         # a mistyped run dir or a run that never started: stop, do not start from iteration 1
         ("resume=true", ["resume=true, but", "holds no run (no config.yaml)"]),
     ],

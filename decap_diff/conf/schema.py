@@ -125,6 +125,12 @@ class LearnableUpdateCfg:
             current action is held over the horizon).
         graph: On CUDA, replay the rollouts as captured CUDA graphs after their first call (``DiffCfg.graph``;
             off until its GPU test has passed).
+        gains: Also learn the prior's gains from the same rollouts (``prior=learnable`` only): their distribution
+            over the joint groups of a leg at a fixed geometric mean, and each group's damping ratio
+            (:class:`decap_diff.priors.gains.LearnableGains`); off: the robot's fixed prior gains, as in the paper.
+        gain_lr: Gradient-descent step size on the gains' log factors.
+        gain_bound: Largest factor between a learned and a nominal gain (and Kd/Kp ratio), > 1.
+        gain_max_step: Largest change of one log factor in one update.
     """
 
     interval: int = 10
@@ -134,6 +140,10 @@ class LearnableUpdateCfg:
     twin: TwinCfg = field(default_factory=TwinCfg)
     closed_loop: bool = True
     graph: bool = False
+    gains: bool = False
+    gain_lr: float = 0.1
+    gain_bound: float = 2.0
+    gain_max_step: float = 0.1
 
 
 @dataclass
@@ -270,6 +280,13 @@ def validate(cfg: Config) -> None:
     need(0 < train.learnable.horizon_s <= 0.2, "train.learnable.horizon_s", train.learnable.horizon_s,
          "must lie in (0, 0.2] s (decap_diff.learnable.MAX_HORIZON_S)")
     positive("train.learnable.dt", train.learnable.dt)
+    need(not train.learnable.gains or cfg.prior.name == "learnable", "train.learnable.gains", train.learnable.gains,
+         f"learns the prior's gains with the learnable schedule's rollouts: needs prior=learnable (not "
+         f"{cfg.prior.name})")
+    positive("train.learnable.gain_lr", train.learnable.gain_lr)
+    need(math.isfinite(train.learnable.gain_bound) and train.learnable.gain_bound > 1, "train.learnable.gain_bound",
+         train.learnable.gain_bound, "must be > 1")
+    positive("train.learnable.gain_max_step", train.learnable.gain_max_step)
     if not problems and env.episode_length_s < sim.dt * sim.decimation:
         problems.append(f"env.episode_length_s={env.episode_length_s!r}: shorter than one control step "
                         f"(sim.dt x sim.decimation = {sim.dt * sim.decimation} s)")

@@ -131,6 +131,7 @@ def save_checkpoint(path: Path, alg, iteration: int, env, extra: dict | None = N
         "learning_rate": float(alg.learning_rate),
         **saved,
         "schedule": env.schedule.state_dict() if env.schedule is not None else None,
+        "prior_gains": env.prior_gains.state_dict() if env.prior_gains is not None else None,
         **(extra or {}),
     }
     with atomic_write(path) as file:

@@ -204,6 +204,7 @@ class LeggedEnv:
             raise ValueError(f"sim.decimation must be even (state ping-pong), got {sim.decimation}")
         self.reference = reference
         self.schedule = schedule
+        self.prior_gains = None  # a LearnableGains the trainer trains (checkpointed with the schedule), or None
 
         self.terrain = generate(cfg.terrain)
         self.model, self.layout = build_model(self.spec, sim, self.terrain)

@@ -127,7 +127,7 @@ class PriorSpec:
     Attributes:
         schedule: Schedule name, e.g. ``"exp"``.
         weight: Prior weight w at export, in [0, 1].
-        kp: Prior stiffness per joint [N·m/rad].
+        kp: Prior stiffness per joint [N·m/rad] (the learned gains with ``train.learnable.gains``).
         kd: Prior damping per joint [N·m·s/rad].
         step: Schedule step at export [policy steps], if known.
         schedule_state: The schedule's ``state_dict()`` (plain data and tensors).
