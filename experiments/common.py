@@ -103,7 +103,8 @@ def paper_row(summary: dict, run_dir: Path) -> dict:
     config = yaml.safe_load((run_dir / "config.yaml").read_text())
     row = torque_row(summary)
     torque = summary["stages"]["torque"]
-    return {"prior": config["prior"]["name"], "seed": config["train"]["seed"],
+    return {"prior": config["prior"]["name"], "learned_gains": bool(config["train"]["learnable"].get("gains", False)),
+            "seed": config["train"]["seed"],
             "imitation_scale": config["env"]["imitation_scale"], "world_count": summary.get("world_count"),
             "iterations": torque.get("iterations"), "imitation_joint_reward_final": row["imitation_joint_reward"],
             "joint_rmse_final": row["joint_rmse"], "prior_free_falls_per_world": row["eval_falls_per_world"],

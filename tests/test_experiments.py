@@ -60,10 +60,12 @@ def test_learning_curves(curves):
 
 def test_schedules_and_reward_scales_reuse_the_shared_stage(curves, tmp_path):
     shared = str(curves / "runs" / "go1_shared")
-    _run("schedules", "--tiny", "--seeds", "1", "--schedules", "learnable,none", "--shared", shared,
+    _run("schedules", "--tiny", "--seeds", "1", "--schedules", "linear,learnable_gains", "--shared", shared,
          "--out", str(tmp_path / "schedules"))
     rows = _rows(tmp_path / "schedules" / "results" / "schedules.csv")
-    assert [r["schedule"] for r in rows] == ["learnable", "none"]
+    assert [r["schedule"] for r in rows] == ["linear", "learnable_gains"]
+    runs = json.loads(next((tmp_path / "schedules" / "results").glob("*/results.json")).read_text())["runs"]
+    assert [(r["prior"], r["learned_gains"]) for r in runs] == [("linear", False), ("learnable", True)]
     assert not (tmp_path / "schedules" / "runs" / "shared").exists()  # reused, not retrained
     _run("reward_scales", "--tiny", "--seeds", "1", "--scales", "0.1", "--shared", shared,
          "--out", str(tmp_path / "scales"))

@@ -66,6 +66,28 @@ def test_step_matched_twin_follows_the_training_simulator_in_the_air(spec, sim, 
     assert 0.8 < ratio < 1.25, ratio
 
 
+def test_set_prior_gains_changes_the_prior_and_restores(spec, sim):
+    # In the air, under the full prior alone, towards a reference 0.1 rad off: twice the stiffness ends closer to it;
+    # the nominal gains back give the same trajectory bit for bit.
+    from decap_diff.sim.model import FREE_COORDS
+
+    default_pose = spec.per_joint(spec.default_joint_pos)
+    start, still = np.tile(initial_joint_q(spec, 1.0), (2, 1)), np.zeros((2, 18))
+    q_ref, tau = np.broadcast_to(default_pose + 0.1, (2, 2, 12)), np.zeros((2, 2, 12))
+
+    def error(kp, kd):
+        sim.set_prior_gains(kp, kd)
+        q = sim.rollout(start, still, q_ref, tau, 1.0, 8)
+        return np.abs(q[-1, :, FREE_COORDS:] - q_ref[-1]).mean(), q
+
+    kp, kd = spec.per_joint(spec.prior_kp), spec.per_joint(spec.prior_kd)
+    nominal, first = error(kp, kd)
+    stiff, _ = error(2 * kp, kd)
+    _, second = error(kp, kd)
+    assert stiff < 0.9 * nominal
+    np.testing.assert_array_equal(first, second)
+
+
 def test_set_contact_softens_the_ground_and_restores(sim):
     # MuJoCo's soft contact holds a foot of effective mass m like a spring of about m d k / (1 - d), k = 1/(d tc)²:
     # four times softer at twice the time constant, so the base sits lower on softer ground (measured: 2.5 mm lower

@@ -146,6 +146,12 @@ class TrainingSimRollout(ReferenceRollout):
         self._offset = wp.zeros((W, J), dtype=float, device=self.device)
         self._weight = wp.zeros((W, 1), dtype=float, device=self.device)
 
+    def set_prior_gains(self, kp, kd) -> None:
+        """The prior's gains of the following rollouts, per joint (J,) [N·m/rad, N·m·s/rad] (default: the spec's)."""
+        W = self.world_count
+        self._kp.assign(np.tile(np.asarray(kp, np.float32), (W, 1)))
+        self._kd.assign(np.tile(np.asarray(kd, np.float32), (W, 1)))
+
     def rollout(self, joint_q, joint_qd, q_ref, tau_policy, weight: float, steps: int,
                 after_step: Callable[[], None] | None = None) -> np.ndarray:
         """Joint coordinates after each of ``steps`` physics steps, shape (steps + 1, W, 7 + J) (start first).

@@ -1,4 +1,4 @@
-"""Schedule ablation (issue 5): exponential vs adaptive vs learnable vs none, same budget, Go1.
+"""Schedule ablation: exponential vs linear vs adaptive vs learnable (with or without learned gains) vs none, Go1.
 
     python experiments/schedules/run.py [--robot go1] [--pack K] [--seeds 3] [--tiny] [extra overrides]
 
@@ -18,7 +18,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common import parser, shared_stage, torque_row, train_all, write_csv, write_results  # noqa: E402
 
-SCHEDULES = ("exponential", "adaptive", "learnable", "none")
+SCHEDULES = ("exponential", "linear", "adaptive", "learnable", "learnable_gains", "none")
+ARMS = {"learnable_gains": ["prior=learnable", "train.learnable.gains=true"]}
+"""Overrides of the arms that are not a plain ``prior=<schedule>``: the learnable schedule that learns the prior's
+gains too (``decap_diff.priors.gains``)."""
 
 
 def first_below(run_dir: Path, threshold: float = 0.05) -> int | None:
@@ -43,7 +46,8 @@ def main() -> int:
     common = [f"robot={args.robot}", *args.extra]
     start = shared_stage(args, out, "shared", common)
     grid = [(schedule, seed, out / "runs" / f"{schedule}_s{seed}") for schedule in chosen for seed in range(args.seeds)]
-    summaries = train_all([(run_dir, [*common, "stage=torque", f"prior={schedule}", f"train.seed={seed}", *start])
+    summaries = train_all([(run_dir, [*common, "stage=torque", *ARMS.get(schedule, [f"prior={schedule}"]),
+                                       f"train.seed={seed}", *start])
                            for schedule, seed, run_dir in grid], args.tiny, args.pack)
     rows = [{"schedule": schedule, "seed": seed, **torque_row(summary),
              "first_iteration_w_below_0.05": first_below(run_dir)}
