@@ -4,7 +4,7 @@
 
 Every (schedule, seed) run shares one position stage and one imitation data set (trained once, in
 ``runs/shared``), so the torque stages differ only in the prior schedule. Writes ``results/schedules.csv`` (one
-row per run: reward, imitation reward, joint RMSE, final w, the first iteration with w < 0.05, and the prior-free
+row per run: reward, imitation reward, joint RMSE, final w, the first iteration with w < 0.1, and the prior-free
 evaluation) and ``results/schedules.png``.
 """
 
@@ -24,7 +24,7 @@ ARMS = {"learnable_gains": ["prior=learnable", "train.learnable.gains=true"]}
 gains too (``decap_diff.priors.gains``)."""
 
 
-def first_below(run_dir: Path, threshold: float = 0.05) -> int | None:
+def first_below(run_dir: Path, threshold: float = 0.1) -> int | None:
     """First torque-stage iteration whose logged prior weight is below ``threshold``."""
     from tb_curves import read_scalars
 
@@ -50,7 +50,7 @@ def main() -> int:
                                        f"train.seed={seed}", *start])
                            for schedule, seed, run_dir in grid], args.tiny, args.pack)
     rows = [{"schedule": schedule, "seed": seed, **torque_row(summary),
-             "first_iteration_w_below_0.05": first_below(run_dir)}
+             "first_iteration_w_below_0.1": first_below(run_dir)}
             for (schedule, seed, run_dir), summary in zip(grid, summaries, strict=True)]
     print(f"wrote {write_results(out, [(s, g[-1]) for s, g in zip(summaries, grid, strict=True)])}")
     write_csv(out / "results" / "schedules.csv", rows)
