@@ -122,7 +122,7 @@ class ScheduleUpdater:
         """One schedule update from the current policy; returns scalars for TensorBoard.
 
         With ``gains`` (a :class:`~decap_diff.priors.gains.LearnableGains`), the same rollout also gives dL/dKp and
-        dL/dKd at the gains it holds; they take their step too and the env's prior gains follow.
+        dL/dKd at the gains it holds, and they take their step too (the trainer then hands them to the env).
         """
         env = self.env
         t0 = time.perf_counter()
@@ -153,7 +153,6 @@ class ScheduleUpdater:
         schedule.update_from_gradient(env.global_step, relative if weights.size > 1 else float(relative[0]))
         if gains is not None:
             gains.update_from_gradient(grads["kp"] * scale, grads["kd"] * scale)
-            env.set_pd_gains(*(g.numpy() for g in gains.gains()))
         self._history = (self._history + [relative])[-SNR_WINDOW:]
         out = {"Learnable/loss": loss, "Learnable/loss_prior_free": prior_free,
                "Learnable/update_s": time.perf_counter() - t0}

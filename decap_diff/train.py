@@ -153,7 +153,7 @@ def _ppo_stage(cfg: Config, scale: Scale, run_dir: Path, name: str, env, make_ho
             env.schedule.load_state_dict(state["schedule"])
         if env.prior_gains is not None and state.get("prior_gains") is not None:
             env.prior_gains.load_state_dict(state["prior_gains"])
-            env.set_pd_gains(*(g.numpy() for g in env.prior_gains.gains()))
+            _apply_prior_gains(env)
         start = state["iteration"]
         resumed_wall_s = float(state.get("stage_wall_s", 0.0))
         print(f"[{name}] resuming from iteration {start} ({checkpoint})", flush=True)
@@ -276,6 +276,12 @@ def _learnable_gains(cfg: Config, env):
                           bound=learnable.gain_bound, max_step=learnable.gain_max_step)
 
 
+def _apply_prior_gains(env) -> None:
+    """The env's prior takes the learnable gains' current values (every world; randomized factors still apply)."""
+    kp, kd = env.prior_gains.gains()
+    env.set_pd_gains(kp.numpy(), kd.numpy())
+
+
 def _schedule_hook(env, alg, cfg: Config, dist: DistInfo = SINGLE, evaluate=None):
     """Between-iteration feedback for the schedule: adaptive gets the tracking error, learnable its gradient
     (under torchrun: the job's tracking error; the learnable schedule steps on rank 0, which broadcasts it).
@@ -304,7 +310,7 @@ def _schedule_hook(env, alg, cfg: Config, dist: DistInfo = SINGLE, evaluate=None
             dist.broadcast_state(schedule)
             if env.prior_gains is not None:
                 dist.broadcast_state(env.prior_gains)
-                env.set_pd_gains(*(g.numpy() for g in env.prior_gains.gains()))
+                _apply_prior_gains(env)
         extra.update({f"Prior/{k}": float(v) for k, v in schedule.log_scalars(env.global_step).items()})
         if env.prior_gains is not None:
             extra.update({f"Prior/gains/{k}": v for k, v in env.prior_gains.log_scalars().items()})

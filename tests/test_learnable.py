@@ -134,24 +134,42 @@ def test_the_weight_stays_up_where_the_policy_cannot_track_and_falls_where_it_ca
 
 def test_gains_learn_to_stiffen_the_joints_that_cannot_track(updater_and_env):
     # The knees' reference is 0.15 rad off and the other joints' is not: the same rollout's dL/dKp says more calf
-    # stiffness tracks better, so the calf's share of the stiffness grows (at the fixed geometric mean), and the
-    # env's prior gains follow.
+    # stiffness tracks better, so the calf's share of the stiffness grows (at the fixed geometric mean).
     from decap_diff.priors.gains import LearnableGains
 
     updater, env, schedule = updater_and_env
-    kp0, kd0 = env.spec.per_joint(env.spec.prior_kp), env.spec.per_joint(env.spec.prior_kd)
-    gains = LearnableGains(kp0, kd0, env.joint_groups(3), lr=0.1)
+    gains = LearnableGains(env.spec.per_joint(env.spec.prior_kp), env.spec.per_joint(env.spec.prior_kd),
+                           env.joint_groups(3), lr=0.1)
+    updater.update(_zero_actor, schedule, gains)
+    a = gains.theta[0]
+    assert gains.update_count == 1 and gains.last_grad[0, 2] < 0
+    assert a[2] > 0 and a[2] > a[0] and a[2] > a[1]
+    assert float(a.sum()) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_the_trainer_hook_hands_the_learned_gains_to_the_env(updater_and_env):
+    from types import SimpleNamespace
+
+    from decap_diff.conf.schema import Config
+    from decap_diff.train import _learnable_gains, _schedule_hook
+
+    _, env, schedule = updater_and_env
+    cfg = Config()
+    cfg.prior.name = "learnable"
+    cfg.train.learnable = LearnableUpdateCfg(interval=1, worlds=2, horizon_s=0.04, gains=True)
+    nominal = env.spec.per_joint(env.spec.prior_kp), env.spec.per_joint(env.spec.prior_kd)
+    env.prior_gains = _learnable_gains(cfg, env)
     try:
-        updater.update(_zero_actor, schedule, gains)
-        a = gains.theta[0]
-        assert gains.update_count == 1 and gains.last_grad[0, 2] < 0
-        assert a[2] > 0 and a[2] > a[0] and a[2] > a[1]
-        assert float(a.sum()) == pytest.approx(0.0, abs=1e-12)
-        kp, kd = gains.gains()
+        extra = _schedule_hook(env, SimpleNamespace(actor=_zero_actor), cfg)(0, {})
+        assert env.prior_gains.update_count == 1
+        kp, kd = env.prior_gains.gains()
+        assert not np.allclose(kp.numpy(), nominal[0])
         np.testing.assert_allclose(env.kp.numpy(), np.broadcast_to(kp.numpy(), env.kp.shape), rtol=1e-6)
         np.testing.assert_allclose(env.kd.numpy(), np.broadcast_to(kd.numpy(), env.kd.shape), rtol=1e-6)
+        assert extra["Prior/gains/kp_factor/g2"] == pytest.approx(float(kp[2] / nominal[0][2]))
     finally:
-        env.set_pd_gains(kp0, kd0)
+        env.prior_gains = None
+        env.set_pd_gains(*nominal)
 
 
 def test_the_horizon_is_capped(updater_and_env):
