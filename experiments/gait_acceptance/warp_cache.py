@@ -1,0 +1,74 @@
+"""Compile, on this CPU machine, the sm_90 (H100/H200) binaries of every Warp module a GPU lease will load.
+
+A fresh lent machine compiles each Warp module on first use, minutes of scarce device time. This runs a CPU workload
+(pytest on the given tests: what they load is what the lease's tests and training stages load), then compiles each
+module it loaded for sm_90 as a CUBIN into a Warp kernel cache, and packs it as OUT (a tar of `warpcache/`) with a
+`sitecustomize.py` that makes Warp load CUBINs. On the GPU machine:
+
+    tar xf warpcache.tar -C /tmp && cp /tmp/warpcache/sitecustomize.py /tmp/site/
+    export WARP_CACHE_PATH=/tmp/warpcache DECAP_WARP_CUBIN=1
+
+A module whose source differs on the GPU (device-dependent kernels) misses the cache and compiles there as usual.
+
+    python experiments/gait_acceptance/warp_cache.py [--out .whl/warpcache.tar] [PYTEST_ARGS ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tarfile
+import tempfile
+from pathlib import Path
+
+SITECUSTOMIZE = '''import os
+
+if os.environ.get("DECAP_WARP_CUBIN"):  # load the sm_90 CUBINs of the prebuilt cache, not driver-JIT PTX
+    import warp
+
+    warp.config.cuda_output = "cubin"
+'''
+DEFAULT_TESTS = ["tests/test_rollout.py", "tests/test_diff.py", "tests/test_train.py", "tests/test_learnable.py"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path(".whl/warpcache.tar"))
+    parser.add_argument("--arch", type=int, default=90)
+    parser.add_argument("pytest_args", nargs="*", default=DEFAULT_TESTS)
+    args = parser.parse_args()
+
+    import pytest
+
+    rc = pytest.main(["-q", "-x", "-p", "no:cacheprovider", *args.pytest_args])
+    if rc not in (0, 5):
+        raise SystemExit(f"warp_cache: the workload failed (pytest rc {rc}); no cache written")
+
+    import warp as wp
+    from warp._src.context import user_modules
+
+    loaded = [m for m in user_modules.values() if m.execs]
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp) / "warpcache"
+        wp.config.kernel_cache_dir = str(root / wp.config.version)
+        failed = []
+        for n, module in enumerate(loaded):
+            try:
+                wp.compile_aot_module(module, arch=args.arch, use_ptx=False)
+            except Exception as error:  # a module that cannot compile for the GPU here compiles there instead
+                failed.append(f"{module.name}: {error}")
+            print(f"warp_cache: {n + 1}/{len(loaded)} {module.name}", flush=True)
+        for path in root.rglob("*"):
+            if path.suffix in (".cu", ".cpp", ".o"):
+                path.unlink()
+        (root / "sitecustomize.py").write_text(SITECUSTOMIZE)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        with tarfile.open(args.out, "w") as tar:
+            tar.add(root, arcname="warpcache")
+        size = args.out.stat().st_size / 1e6
+        print(f"warp_cache: {len(loaded) - len(failed)} modules for sm_{args.arch}, {size:.1f} MB in {args.out}")
+        for line in failed:
+            print(f"warp_cache: not compiled: {line}")
+
+
+if __name__ == "__main__":
+    main()
