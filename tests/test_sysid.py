@@ -173,6 +173,9 @@ def test_write_config_adds_then_replaces_the_block(tmp_path):
     text = path.read_text()
     assert text.count(CONFIG_BEGIN) == 1 and "first" not in text
     assert yaml.safe_load(text) == {"env": {"robot": "go1"}, "train": {"learnable": {"twin": second}}}
+    third = {"contact_ke": 2.0e4, "contact_law": "penalty", "contact_impedance": None}  # a penalty fit's law
+    write_config(path, third, "third")
+    assert yaml.safe_load(path.read_text())["train"]["learnable"]["twin"] == third
     path.write_text("env:\n  robot: go1\ntrain:\n  iterations: 3\n")
     with pytest.raises(ValueError, match="train"):
         write_config(path, {"contact_ke": 1.0e4}, "refused")

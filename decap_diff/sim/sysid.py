@@ -545,7 +545,9 @@ CONFIG_END = "# --- end of calibrated twin ---"
 
 
 def _yaml_value(value) -> str:
-    """A twin figure as YAML: a name as it is, a list in brackets, a number to six digits."""
+    """A twin figure as YAML: a name as it is, a list in brackets, a number to six digits, ``None`` as null."""
+    if value is None:
+        return "null"
     if isinstance(value, str):
         return value
     if isinstance(value, (list, tuple)):
@@ -691,9 +693,7 @@ def main(argv: list[str] | None = None) -> int:
     names = tuple(name for name in FITTED if name not in fixed)
     fitted, history = fit(lambda figures: objective(dict(figures, **fixed)), start, names=names, step=args.step,
                           max_evaluations=args.evaluations)
-    fitted = {name: dict(fitted, **fixed)[name] for name in FITTED}
-    if args.contact_law != "penalty":
-        fitted.update(law)
+    fitted = {name: dict(fitted, **fixed)[name] for name in FITTED} | law
     fit_s = time.perf_counter() - fit_start
     twin.set_figures(**fitted)
     log.info("after (fitted)")
