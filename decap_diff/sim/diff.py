@@ -452,7 +452,7 @@ vec5 = wp.types.vector(length=5, dtype=float)
 @wp.func
 def penalty_force(n: wp.vec3, v: wp.vec3, p: float, ke: float, kd: float, kf: float, mu: float,
                   damping_depth: float) -> wp.vec3:
-    """The ``"penalty"`` law's force on shape B [N] (on A: its negative), normal ``n`` from B to A, penetration
+    """The ``"penalty"`` law's force on shape A [N] (on B: its negative), normal ``n`` from B to A, penetration
     ``p > 0`` [m], A's velocity relative to B ``v`` [m/s].
 
     Newton's penalty contact (``eval_body_contact``, newton 1.8) except for the damper: a push of
@@ -464,15 +464,15 @@ def penalty_force(n: wp.vec3, v: wp.vec3, p: float, ke: float, kd: float, kf: fl
     """
     vn = wp.dot(n, v)
     vt = v - n * vn
-    fn = wp.min(-ke * p + kd * (p / damping_depth) * vn, 0.0)
+    push = wp.max(ke * p - kd * (p / damping_depth) * vn, 0.0)
     ft = wp.vec3(0.0)
-    limit = -mu * fn
+    limit = mu * push
     if limit > 0.0 and kf > 0.0:
-        ft = kf * vt  # the viscous branch without normalising: its derivative at rest is kf, not singular
+        ft = -kf * vt  # the viscous branch without normalising: its derivative at rest is kf, not singular
         speed_sq = wp.dot(vt, vt)
         if speed_sq * kf * kf > limit * limit:
-            ft = vt * (limit / wp.sqrt(speed_sq))
-    return n * fn + ft
+            ft = vt * (-limit / wp.sqrt(speed_sq))
+    return n * push + ft
 
 
 @wp.func
@@ -630,11 +630,11 @@ def penalty_contact_kernel(
     if law == 0:
         f = penalty_force(n, v, -d, ke, kd, kf, mu, damping_depth)
     else:
-        f = -pyramid_force(n, v, -d, ke, kd, mu, impedance, damping_depth)
-    if body_a >= 0:
-        wp.atomic_sub(body_f, body_a, wp.spatial_vector(f, wp.cross(r_a, f)))
+        f = pyramid_force(n, v, -d, ke, kd, mu, impedance, damping_depth)
+    if body_a >= 0:  # f acts on A, its reaction on B
+        wp.atomic_add(body_f, body_a, wp.spatial_vector(f, wp.cross(r_a, f)))
     if body_b >= 0:
-        wp.atomic_add(body_f, body_b, wp.spatial_vector(f, wp.cross(r_b, f)))
+        wp.atomic_sub(body_f, body_b, wp.spatial_vector(f, wp.cross(r_b, f)))
 
 
 # --- rollout ----------------------------------------------------------------------------------------------------

@@ -9,13 +9,17 @@ module it loaded for sm_90 as a CUBIN into a Warp kernel cache, and packs it as 
     export WARP_CACHE_PATH=/tmp/warpcache DECAP_WARP_CUBIN=1
 
 A module whose source differs on the GPU (device-dependent kernels) misses the cache and compiles there as usual.
+After an edit to one of the project's kernels, `--update MODULE` recompiles that module alone into the existing OUT
+(e.g. `--update decap_diff.sim.diff`, a minute or two).
 
     python experiments/gait_acceptance/warp_cache.py [--out .whl/warpcache.tar] [PYTEST_ARGS ...]
+    python experiments/gait_acceptance/warp_cache.py --update decap_diff.sim.diff
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 import tarfile
 import tempfile
 from pathlib import Path
@@ -34,21 +38,35 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path(".whl/warpcache.tar"))
     parser.add_argument("--arch", type=int, default=90)
+    parser.add_argument("--update", nargs="+", metavar="MODULE", help="recompile these Python modules' Warp modules "
+                        "into the existing OUT instead of running the workload")
     parser.add_argument("pytest_args", nargs="*", default=DEFAULT_TESTS)
     args = parser.parse_args()
 
-    import pytest
-
-    rc = pytest.main(["-q", "-x", "-p", "no:cacheprovider", *args.pytest_args])
-    if rc not in (0, 5):
-        raise SystemExit(f"warp_cache: the workload failed (pytest rc {rc}); no cache written")
-
     import warp as wp
-    from warp._src.context import user_modules
 
-    loaded = [m for m in user_modules.values() if m.execs]
+    wp.init()  # before kernel_cache_dir is set below, which init would otherwise nest under a version folder
+    if args.update:
+        import importlib
+
+        loaded = [wp.get_module(importlib.import_module(name).__name__) for name in args.update]
+    else:
+        import pytest
+
+        rc = pytest.main(["-q", "-x", "-p", "no:cacheprovider", *args.pytest_args])
+        if rc not in (0, 5):
+            raise SystemExit(f"warp_cache: the workload failed (pytest rc {rc}); no cache written")
+        from warp._src.context import user_modules
+
+        loaded = [m for m in user_modules.values() if m.execs]
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "warpcache"
+        if args.update:
+            with tarfile.open(args.out) as tar:
+                tar.extractall(tmp, filter="data")
+            for module in loaded:  # the stale builds of an updated module
+                for stale in (root / wp.config.version).glob(f"wp_{module.name}_*"):
+                    shutil.rmtree(stale)
         wp.config.kernel_cache_dir = str(root / wp.config.version)
         failed = []
         for n, module in enumerate(loaded):
