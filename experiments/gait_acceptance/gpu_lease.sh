@@ -22,9 +22,8 @@
 #
 # Prepared on the CPU machine beforehand: `python experiments/gait_acceptance/gpu_wheelhouse.py` (.whl/p0..p2, the
 # installed versions, three transfers) and `python experiments/gait_acceptance/warp_cache.py` (.whl/warpcache.tar,
-# sm_90 CUBINs of the modules the tests and stages load). On the GPU, with every part carried:
-#   bash .whl/install.sh && tar xf .whl/warpcache.tar -C /tmp && cp /tmp/warpcache/sitecustomize.py /tmp/site/
-#   export PYTHONPATH=/tmp/site:$PWD WARP_CACHE_PATH=/tmp/warpcache DECAP_WARP_CUBIN=1 DECAP_DIFF_COMMIT=<sha>
+# sm_90 CUBINs of the modules the tests and stages load). gpu_call.sh is the command of each GPU call: it installs
+# the parts, unpacks the cache and starts this script in the background on /tmp/lease.
 set -u
 root=${1:-runs/go1_acceptance}
 NAME=lease

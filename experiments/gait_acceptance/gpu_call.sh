@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# The one command of every GPU call of a lease (device tool), the same each time:
+#   1. installs the wheelhouse parts carried so far (.whl/install.sh); until all are here, that is all it does;
+#   2. once they are, and on the first call that has them, unpacks the carried Warp cache (.whl/warpcache.tar), copies
+#      FROM's position policy to /tmp/from and starts gpu_lease.sh in the background on /tmp/lease;
+#   3. waits up to WAIT_S (540) seconds for the lease to end, then copies /tmp/lease to $OUT/lease.
+# Carry one part per call: p0 alone first, then p1, then p2 with .whl/warpcache.tar (and FROM's files); later calls
+# carry nothing and only wait and copy. See gpu_lease.sh for what the lease runs.
+#
+#   [FROM=experiments/results/go1_h200_shaped/main] [CHECKS_ONLY=1] bash experiments/gait_acceptance/gpu_call.sh SHA
+set -u
+commit=${1:?the commit the tree is at (DECAP_DIFF_COMMIT)}
+root=/tmp/lease
+bash .whl/install.sh || exit 1
+[ -f /tmp/site/.complete ] || exit 0
+if [ ! -f "$root/.started" ]; then
+  [ -d /tmp/warpcache ] || { tar xf .whl/warpcache.tar -C /tmp && cp /tmp/warpcache/sitecustomize.py /tmp/site/; } \
+    || echo "gpu_call: no Warp cache; modules compile on first use"
+  from=
+  if [ -n "${FROM:-}" ]; then
+    mkdir -p /tmp/from && cp "$FROM/position_checkpoint.pt" "$FROM/imitation.npz" /tmp/from/ && from=/tmp/from
+  fi
+  mkdir -p "$root" && touch "$root/.started"
+  export PYTHONPATH=/tmp/site:$PWD WARP_CACHE_PATH=/tmp/warpcache DECAP_WARP_CUBIN=1 DECAP_DIFF_COMMIT=$commit \
+    PYTHONUNBUFFERED=1
+  FROM=$from setsid nohup bash experiments/gait_acceptance/gpu_lease.sh "$root" >"$root/nohup.log" 2>&1 </dev/null &
+fi
+end=$((SECONDS + ${WAIT_S:-540}))
+while [ "$SECONDS" -lt "$end" ] && ! grep -q "lease: done\|stopped" "$root/lease.log" 2>/dev/null; do sleep 10; done
+cp -r "$root" "$OUT/lease"
+tail -n 40 "$root/lease.log"
