@@ -13,6 +13,10 @@ commit=${1:?the commit the tree is at (DECAP_DIFF_COMMIT)}
 root=/tmp/lease
 bash .whl/install.sh || exit 1
 [ -f /tmp/site/.complete ] || exit 0
+# Warp's CPU compiler, left out of the wheelhouse, in case a run needs CPU kernels: carry .whl/warp-clang.so.xz
+# (xz -c warp/bin/warp-clang.so of the same Warp wheel)
+[ -f .whl/warp-clang.so.xz ] && [ ! -f /tmp/site/warp/bin/warp-clang.so ] \
+  && xz -dc .whl/warp-clang.so.xz >/tmp/site/warp/bin/warp-clang.so
 if [ ! -f "$root/.started" ]; then
   [ -d /tmp/warpcache ] || { tar xf .whl/warpcache.tar -C /tmp && cp /tmp/warpcache/sitecustomize.py /tmp/site/; } \
     || echo "gpu_call: no Warp cache; modules compile on first use"
