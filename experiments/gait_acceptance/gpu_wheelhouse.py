@@ -5,7 +5,9 @@ layout (OUT/p0, p1, ..., MANIFEST, install.sh, so that `bash OUT/install.sh` wor
 - the versions installed in this environment (so the GPU runs what CI tests),
 - Warp without its CPU compiler (warp-clang.so), examples and tests, and Newton without its examples and tests: the GPU
   machine compiles CUDA only,
-- every wheel recompressed with LZMA (zipfile reads it, so pip installs it): about 130 MB, three transfers.
+- every wheel recompressed with LZMA (zipfile reads it, so pip installs it): about 130 MB, three transfers,
+- Warp's CPU compiler beside them as OUT/warp-clang.so.xz (20 MB), for a run that turns out to need CPU kernels there
+  (gpu_call.sh unpacks it when it is carried).
 
     python experiments/gait_acceptance/gpu_wheelhouse.py [OUT (default .whl)]
 """
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import importlib.metadata as md
+import lzma
 import subprocess
 import sys
 import tarfile
@@ -67,6 +70,9 @@ def main() -> None:
             slimmed = stage / "w" / wheel.name
             slim(wheel, slimmed)
             print(f"{wheel.name}: {wheel.stat().st_size / 1e6:.1f} -> {slimmed.stat().st_size / 1e6:.1f} MB")
+        (warp,) = (stage / "raw").glob("warp_lang-*.whl")
+        with zipfile.ZipFile(warp) as src:
+            clang = lzma.compress(src.read("warp/bin/warp-clang.so"), format=lzma.FORMAT_XZ)
         names = sorted(p.name for p in (stage / "w").glob("*.whl"))
         with tarfile.open(stage / "wheels.tar", "w") as tar:
             for name in names:
@@ -79,6 +85,7 @@ def main() -> None:
             (args.out / f"p{n}").mkdir(parents=True)
             (args.out / f"p{n}" / f"part{n}").write_bytes(part)
         digest = hashlib.sha256(blob).hexdigest()
+        (args.out / "warp-clang.so.xz").write_bytes(clang)
         listing = "".join(f"{name}\n" for name in names)
         (args.out / "MANIFEST").write_text(f"parts {len(parts)}\n{digest}  wheels.tar\n{listing}")
         # install.sh: the shared tool's, which it writes between its INNER markers
