@@ -4,7 +4,7 @@
 #   1. the rollout-graph check on the GPU: tests/test_rollout.py's graph == eager test, then
 #      `bench train --rollout eager,graph` (ROOT/rollout_test.log, ROOT/bench_rollout.json); the same for the
 #      differentiable rollout's graphs: tests/test_diff.py's replay test and `bench learnable`
-#      (ROOT/learnable_test.log, ROOT/bench_learnable.json);
+#      (ROOT/learnable_test.log, ROOT/bench_learnable.json); and `bench env` (ROOT/bench_env.json);
 #   2. `python -m decap_diff.train robot=go1` at its defaults (ROOT/main) with train.rollout=graph if that test
 #      passed, else eager; then a prior=learnable torque stage from the same position policy (ROOT/learnable, with
 #      the differentiable rollout's graphs if their test passed) and the speed issue's stage table (ROOT/stages.json);
@@ -45,6 +45,9 @@ gpu_check() {
 gpu_check rollout tests/test_rollout.py graph_rollout_matches_eager train --device cuda --worlds 4096 --steps 20 \
   --rollout eager,graph
 gpu_check learnable tests/test_diff.py graph_replay_equals_eager learnable --device cuda --worlds 4096 --steps 10
+# the env step against raw physics (the benchmarks README's open re-measurement after d4434ab)
+[ -f "$root/bench_env.json" ] || { timeout 180 python -m decap_diff.bench env --device cuda --worlds 4096 --steps 200 \
+  --json "$root/bench_env.json" >"$root/bench_env.log" 2>&1; echo "lease: bench env rc=$? $(date -u +%T)"; }
 [ -n "${CHECKS_ONLY:-}" ] && { echo "lease: done (checks only) $(date -u +%FT%TZ)"; exit 0; }
 mode=eager
 [ -f "$root/rollout_ok" ] && mode=graph
