@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 import os
 from pathlib import Path
 
@@ -83,9 +84,16 @@ def export_onnx(bundle: PolicyBundle, name: str, path: str | os.PathLike[str], o
         raise ValueError(f"opset is {opset}, expected >= 18")
     actor = bundle.actor(name)
     example = torch.zeros(2, bundle.obs_dim)  # batch 2: a batch of 1 would be specialised by torch.export
-    program = torch.onnx.export(actor, (example,), dynamo=True, input_names=["obs"], output_names=["actions"],
-                                dynamic_shapes={"obs": {0: torch.export.Dim("batch")}}, opset_version=opset,
-                                external_data=False, verbose=False)
+    # The exporter warns once per torchvision operator it cannot register when torchvision is absent (none is used)
+    registration = logging.getLogger("torch.onnx._internal.exporter._registration")
+    level = registration.level
+    registration.setLevel(logging.ERROR)
+    try:
+        program = torch.onnx.export(actor, (example,), dynamo=True, input_names=["obs"], output_names=["actions"],
+                                    dynamic_shapes={"obs": {0: torch.export.Dim("batch")}}, opset_version=opset,
+                                    external_data=False, verbose=False)
+    finally:
+        registration.setLevel(level)
     model = program.model_proto
     onnx.helper.set_model_props(model, metadata(bundle, name))
     onnx.checker.check_model(model)
