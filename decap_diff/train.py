@@ -247,8 +247,8 @@ def collect(cfg: Config, scale: Scale, run_dir: Path, actor=None):
             records["fz"].append(f.foot_height.clone())
     keep = (~fell).cpu().numpy()
     if not keep.any():
-        log.warning("the position policy fell in every collection rollout; keeping them all (train longer)")
-        print("[collect] WARNING: the position policy fell in every rollout; the data is kept but is poor", flush=True)
+        log.warning("the position policy fell in every collection rollout; the data is kept but is poor "
+                    "(train the position stage longer)")
         keep[:] = True
     stack = {k: torch.stack(v, dim=1).cpu().numpy()[keep] for k, v in records.items()}
     commands = grid[keep]
