@@ -53,6 +53,16 @@ def test_generated_assets_are_committed():
     assert generate.main(["--check"]) == 0
 
 
+def test_asset_check_ignores_last_digit_noise_only():
+    committed = '<inertia><ixx>0.0011453977412564573</ixx><izz>0.02326636747920005</izz></inertia> <pose>0 0 -0.00014'
+    assert generate.same_asset(committed, committed.replace("564573", "564569").replace("920005", "9200047"))
+    assert generate.same_asset(committed, committed.replace("-0.00014", "-0.00014000000000000001"))
+    assert not generate.same_asset(committed, committed.replace("0.00114", "0.00115"))  # a changed figure
+    assert not generate.same_asset(committed, committed.replace("izz", "iyy"))  # changed text
+    assert not generate.same_asset(committed, committed + " 0")  # an added number
+    assert not generate.same_asset(committed, committed.replace("0 0 -0.00014", "0 0 0.00014"))  # a flipped sign
+
+
 def test_newton_loads_spec_figures(twins):
     spec, model, layout, _, _ = twins
     assert layout.body_count == len(spec.links)

@@ -3,7 +3,7 @@
 ``python -m decap_diff.robots.generate`` writes ``assets/usd/<robot>.usda`` (UsdPhysics + Newton attributes,
 primitive collision shapes, for ``newton.ModelBuilder.add_usd(..., floating=True)``) and ``assets/sdf/<robot>.sdf``
 (SDFormat 1.9 + ``drake:`` tags, for pydrake's ``Parser``). ``--check`` regenerates in memory and exits non-zero
-when a committed file differs.
+when a committed file differs (numbers to 12 significant digits: :func:`same_asset`).
 
 Both files describe the same links, frames, inertias, joints and shapes, so the two simulators see one robot.
 """
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from xml.sax.saxutils import escape
 
@@ -296,6 +297,23 @@ def generated(name: str) -> dict[str, str]:
     return {"usd": usd_text(spec), "sdf": sdf_text(spec)}
 
 
+_NUMBER = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
+
+
+def same_asset(committed: str, fresh: str, rtol: float = 1e-12) -> bool:
+    """Whether two asset texts agree: the same text between their numbers, the numbers within ``rtol``.
+
+    Floating-point figures derived from the specs (inertias rotated into a frame, quaternions) change in their last
+    digit with the linear-algebra library a fresh install brings; that is not a stale asset.
+    """
+    text_a, text_b = _NUMBER.split(committed), _NUMBER.split(fresh)
+    numbers_a, numbers_b = _NUMBER.findall(committed), _NUMBER.findall(fresh)
+    if text_a != text_b or len(numbers_a) != len(numbers_b):
+        return False
+    return all(a == b or abs(float(a) - float(b)) <= rtol * max(abs(float(a)), abs(float(b))) + 1e-15
+               for a, b in zip(numbers_a, numbers_b, strict=True))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m decap_diff.robots.generate", description=__doc__.split("\n")[0])
     parser.add_argument("robots", nargs="*", help=f"variants to generate (default: all of {', '.join(robot_names())})")
@@ -307,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
         for kind, text in generated(name).items():
             path = asset_path(name, kind)
             if args.check:
-                if not path.exists() or path.read_text() != text:
+                if not path.exists() or not same_asset(path.read_text(), text):
                     stale.append(str(path))
             else:
                 path.parent.mkdir(parents=True, exist_ok=True)
