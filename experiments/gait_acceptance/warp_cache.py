@@ -10,7 +10,7 @@ module it loaded for sm_90 as a CUBIN into a Warp kernel cache, and packs it as 
 
 A module whose source differs on the GPU (device-dependent kernels) misses the cache and compiles there as usual.
 After an edit to one of the project's kernels, `--update MODULE` recompiles that module alone into the existing OUT
-(e.g. `--update decap_diff.sim.diff`, a minute or two).
+(e.g. `--update decap_diff.sim.diff`: 5 s here).
 
     python experiments/gait_acceptance/warp_cache.py [--out .whl/warpcache.tar] [PYTEST_ARGS ...]
     python experiments/gait_acceptance/warp_cache.py --update decap_diff.sim.diff
@@ -49,7 +49,9 @@ def main() -> None:
     if args.update:
         import importlib
 
-        loaded = [wp.get_module(importlib.import_module(name).__name__) for name in args.update]
+        for name in args.update:
+            importlib.import_module(name)  # defines its kernels in the Warp module of the same name
+        loaded = [wp.get_module(name) for name in args.update]
     else:
         import pytest
 
