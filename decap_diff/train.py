@@ -358,8 +358,8 @@ def _prior_gains(env) -> tuple[list[float], list[float]]:
 
 
 def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
-    """Write ``policy.pt`` (both networks, deployment gains, prior) and per network an ONNX, a TorchScript and a
-    ``torch.export`` file (:mod:`decap_diff.policies.export`)."""
+    """Write ``policy.pt`` (both networks, deployment gains, prior) and per network the files of ``train.exports``
+    (ONNX, TorchScript, ``torch.export``: :mod:`decap_diff.policies.export`)."""
     from omegaconf import OmegaConf
 
     from decap_diff.policies.bundle import (
@@ -404,7 +404,8 @@ def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
     for noisy in ("onnxscript", "onnx_ir", "torch.onnx"):  # INFO chatter of the exporter under Hydra's logging
         logging.getLogger(noisy).setLevel(logging.WARNING)
     for name in networks:
-        for kind, (export, suffix) in EXPORTS.items():
+        for kind in cfg.train.exports:
+            export, suffix = EXPORTS[kind]
             try:
                 export(bundle, name, run_dir / f"policy_{name}{suffix}")
             except Exception as exc:  # the exports are conveniences; the bundle is the artifact

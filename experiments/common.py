@@ -17,7 +17,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository, for a run from anywhere
 
 TINY = ["sim.world_count=2", "train.iterations=2", "train.collect.steps=10", "train.eval_steps=5",
-        "train.ppo.num_steps_per_env=4", "train.learnable.worlds=2", "train.learnable.interval=1"]
+        "train.ppo.num_steps_per_env=4", "train.learnable.worlds=2", "train.learnable.interval=1",
+        "train.quality=false", "train.exports=[]"]  # the runners read neither the quality cards nor the exports
 
 
 def parser(description: str, several: bool = True) -> argparse.ArgumentParser:

@@ -37,6 +37,7 @@ def test_the_default_configuration_is_valid():
     ("train__log_interval", 0, "train.log_interval=0: must be >= 1"),
     ("train__ppo__num_mini_batches", 0, "train.ppo.num_mini_batches=0: must be >= 1"),
     ("train__rollout", "cuda", "train.rollout='cuda': valid: auto, eager, graph"),
+    ("train__exports", ["onnx", "tflite"], "train.exports=['onnx', 'tflite']: valid: onnx, torchscript, program"),
     ("env__episode_length_s", 0.0, "env.episode_length_s=0.0: must be > 0"),
     ("env__episode_length_s", 0.01, "shorter than one control step"),
     ("stage", "bogus", "stage='bogus': valid: position, collect, torque, all"),
@@ -47,6 +48,13 @@ def test_a_bad_value_is_named_with_its_valid_range(key, value, message):
     with pytest.raises(ConfigError) as info:
         validate(_config(**{key: value}))
     assert message in str(info.value)
+
+
+def test_the_export_kinds_are_the_exporters():
+    from decap_diff.conf.schema import EXPORT_KINDS
+    from decap_diff.policies.export import EXPORTS
+
+    assert tuple(EXPORTS) == EXPORT_KINDS == tuple(Config().train.exports)
 
 
 def test_every_bad_value_is_listed_at_once():

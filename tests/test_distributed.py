@@ -17,8 +17,9 @@ import pytest
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
+# rank 0 alone writes the exports: two kinds show it (ONNX's first export in a process costs about 9 s here)
 TINY = ["sim.device=cpu", "sim.world_count=2", "train.ppo.num_steps_per_env=4", "train.collect.steps=10",
-        "train.eval_steps=5"]
+        "train.eval_steps=5", "train.quality=false", "train.exports=[torchscript,program]"]
 TIMEOUT_S = 300
 WORLD_SIZE = 2
 
@@ -217,7 +218,7 @@ def test_only_rank_0_writes_the_run_directory(first_launch):
     files = first_launch["files"]
     for stage in ("position", "torque"):  # one TensorBoard file per stage, rank 0's
         assert len([f for f in files if f.startswith(f"tb/{stage}/events.out.tfevents.")]) == 1, files
-    exports = [f"policy_{net}{suffix}" for net in ("position", "torque") for suffix in (".jit.pt", ".onnx", ".pt2")]
+    exports = [f"policy_{net}{suffix}" for net in ("position", "torque") for suffix in (".jit.pt", ".pt2")]
     assert [f for f in files if not f.startswith("tb/")] == sorted([
         ".hydra/config.yaml", ".hydra/hydra.yaml", ".hydra/overrides.yaml", ".lock", "config.yaml", "imitation.npz",
         "policy.pt", *exports, "position/checkpoint.pt", "position/model_2.pt", "position/result.json",

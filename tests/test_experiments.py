@@ -2,6 +2,7 @@
 The gait figures they share with the training run's quality card are tested in ``test_quality.py``.
 
 One tiny learning-curves experiment trains the shared position stage; the other runners reuse it (``--shared``).
+Each runner trains its runs two at a time (``--pack 2``, the test machine's two cores).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ def _rows(path: Path) -> list[dict]:
 @pytest.fixture(scope="module")
 def curves(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("learning_curves")
-    _run("learning_curves", "--tiny", "--seeds", "1", "--eval-at", "1", "--out", str(out))
+    _run("learning_curves", "--tiny", "--pack", "2", "--seeds", "1", "--eval-at", "1", "--out", str(out))
     return out
 
 
@@ -60,14 +61,14 @@ def test_learning_curves(curves):
 
 def test_schedules_and_reward_scales_reuse_the_shared_stage(curves, tmp_path):
     shared = str(curves / "runs" / "go1_shared")
-    _run("schedules", "--tiny", "--seeds", "1", "--schedules", "linear,learnable_gains", "--shared", shared,
-         "--out", str(tmp_path / "schedules"))
+    _run("schedules", "--tiny", "--pack", "2", "--seeds", "1", "--schedules", "linear,learnable_gains",
+         "--shared", shared, "--out", str(tmp_path / "schedules"))
     rows = _rows(tmp_path / "schedules" / "results" / "schedules.csv")
     assert [r["schedule"] for r in rows] == ["linear", "learnable_gains"]
     runs = json.loads(next((tmp_path / "schedules" / "results").glob("*/results.json")).read_text())["runs"]
     assert [(r["prior"], r["learned_gains"]) for r in runs] == [("linear", False), ("learnable", True)]
     assert not (tmp_path / "schedules" / "runs" / "shared").exists()  # reused, not retrained
-    _run("reward_scales", "--tiny", "--seeds", "1", "--scales", "0.1", "--shared", shared,
+    _run("reward_scales", "--tiny", "--pack", "2", "--seeds", "1", "--scales", "0.1", "--shared", shared,
          "--out", str(tmp_path / "scales"))
     rows = _rows(tmp_path / "scales" / "results" / "reward_scales.csv")
     assert sorted((r["prior"], float(r["imitation_scale"])) for r in rows) == [("exponential", 0.1), ("none", 0.1)]

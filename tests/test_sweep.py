@@ -11,7 +11,7 @@ import pytest
 from decap_diff.sweep import Job, expand, max_param_diff, run, split_top_level
 
 TINY = ["sim.device=cpu", "sim.world_count=2", "train.ppo.num_steps_per_env=4", "stage=position",
-        "train.iterations=2", "train.quality=false"]
+        "train.iterations=2", "train.quality=false", "train.exports=[]"]
 
 
 def test_commas_inside_brackets_or_quotes_do_not_split():

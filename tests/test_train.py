@@ -187,7 +187,7 @@ def test_learned_prior_gains_train_resume_and_export(run_dir, tmp_path, go1_spec
     stage = ["stage=torque", f"position_policy={run_dir / 'position' / 'checkpoint.pt'}",
              f"imitation={run_dir / 'imitation.npz'}", "prior=learnable", "train.learnable.gains=true",
              "train.learnable.interval=1", "train.learnable.worlds=2", "train.learnable.horizon_s=0.04",
-             "train.eval_steps=0", "train.quality=false", "train.save_interval=1"]
+             "train.eval_steps=0", "train.quality=false", "train.save_interval=1", "train.exports=[]"]
     result = _train(folder, *stage, "train.iterations=1")
     assert result.returncode == 0, _log(result)
     first = load_checkpoint(folder / "torque" / "checkpoint.pt")["prior_gains"]
@@ -207,6 +207,7 @@ def test_learned_prior_gains_train_resume_and_export(run_dir, tmp_path, go1_spec
     np.testing.assert_allclose(prior.kp, kp.numpy(), rtol=1e-12)
     np.testing.assert_allclose(prior.kd, kd.numpy(), rtol=1e-12)
     assert not np.allclose(prior.kp, go1_spec.per_joint(go1_spec.prior_kp))
+    assert not list(folder.glob("policy_*"))  # train.exports=[]: the bundle alone
 
 
 # --- resume -----------------------------------------------------------------------------------------------------------
@@ -215,7 +216,8 @@ def test_learned_prior_gains_train_resume_and_export(run_dir, tmp_path, go1_spec
 def test_resume_after_a_kill(tmp_path):
     folder = tmp_path / "run"
     checkpoint = folder / "position" / "checkpoint.pt"
-    iterations = ["stage=position", "train.iterations=8", "train.save_interval=2", "train.log_interval=1"]
+    iterations = ["stage=position", "train.iterations=8", "train.save_interval=2", "train.log_interval=1",
+                  "train.quality=false", "train.exports=[]"]
     with open(tmp_path / "first.log", "w") as log:
         proc = subprocess.Popen(_command(folder, *iterations), cwd=REPO, env=_env(), stdout=log,
                                 stderr=subprocess.STDOUT)
@@ -275,7 +277,7 @@ def test_config_errors_name_the_bad_option(tmp_path, override, messages):
 def test_an_untrained_export_says_so_loudly(tmp_path):
     folder = tmp_path / "run"
     result = _train(folder, "stage=all", "train.iterations=0", "train.collect.steps=5", "train.eval_steps=0",
-                    "train.quality=false")
+                    "train.quality=false", "train.exports=[]")
     assert result.returncode == 0, _log(result)
     assert "WARNING: train.iterations=0" in result.stdout and "UNTRAINED" in result.stdout, _log(result)
     assert json.loads((folder / "summary.json").read_text())["untrained"] is True
@@ -284,7 +286,8 @@ def test_an_untrained_export_says_so_loudly(tmp_path):
 def test_wandb_logger_mirrors_the_tensorboard_tags_offline(tmp_path):
     pytest.importorskip("wandb")  # the dev extra installs it
     folder = tmp_path / "run"
-    result = _train(folder, "stage=position", "train.iterations=2", "train.quality=false", "train.logger=wandb")
+    result = _train(folder, "stage=position", "train.iterations=2", "train.quality=false", "train.exports=[]",
+                    "train.logger=wandb")
     assert result.returncode == 0, _log(result)
     run_id = (folder / "wandb_id").read_text().strip()
     records = list((folder / "wandb").glob(f"offline-run-*-{run_id}/run-{run_id}.wandb"))

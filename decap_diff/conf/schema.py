@@ -23,6 +23,9 @@ side around the physics graph; ``auto`` is ``graph`` on one CUDA device and ``ea
 :mod:`decap_diff.policies.rollout`)."""
 LOGGERS = ("tensorboard", "wandb")
 """Values of ``train.logger``."""
+EXPORT_KINDS = ("onnx", "torchscript", "program")
+"""Values of ``train.exports``: the keys of :data:`decap_diff.policies.export.EXPORTS` (not imported here: it loads
+torch's exporters)."""
 
 
 @dataclass
@@ -171,6 +174,9 @@ class TrainCfg:
             controllers (``summary.json["quality"]``, :func:`decap_diff.quality.quality_card`: forward command at
             0.8 x the training |v_x|, 16 worlds on CUDA and 2 on a CPU, 2 s settling then 8 s measured); ``false``
             skips them.
+        exports: The deployment files written beside ``policy.pt`` per network (:mod:`decap_diff.policies.export`):
+            any of ``onnx``, ``torchscript`` and ``program``; ``[]`` writes the bundle alone (what the experiment
+            runners' ``--tiny`` smoke tests do: the ONNX export alone takes about 5 s per network on a CPU).
         rollout: ``eager``, ``graph`` (each policy step of the rollouts replays CUDA graphs of the act and of the
             env's torch side around the physics graph) or ``auto`` (``graph`` on one CUDA device, else ``eager``):
             see :mod:`decap_diff.policies.rollout`. The default stays ``eager`` until the graph path has run on a GPU
@@ -188,6 +194,7 @@ class TrainCfg:
     eval_steps: int = 500
     eval_at: list[int] = field(default_factory=list)
     quality: bool = True
+    exports: list[str] = field(default_factory=lambda: list(EXPORT_KINDS))
     rollout: str = "eager"  # "auto" once the graph path has been checked on a GPU (benchmarks/README.md)
     ppo: PPOCfg = field(default_factory=PPOCfg)
     collect: CollectCfg = field(default_factory=CollectCfg)
@@ -274,6 +281,8 @@ def validate(cfg: Config) -> None:
         at_least(f"train.ppo.{key}", getattr(ppo, key), 1)
     positive("train.ppo.learning_rate", ppo.learning_rate)
     need(ppo.update in PPO_UPDATES, "train.ppo.update", ppo.update, f"valid: {', '.join(PPO_UPDATES)}")
+    need(set(train.exports) <= set(EXPORT_KINDS), "train.exports", list(train.exports),
+         f"valid: {', '.join(EXPORT_KINDS)}")
     need(train.rollout in ROLLOUTS, "train.rollout", train.rollout, f"valid: {', '.join(ROLLOUTS)}")
     at_least("train.learnable.interval", train.learnable.interval, 1)
     at_least("train.learnable.worlds", train.learnable.worlds, 1)

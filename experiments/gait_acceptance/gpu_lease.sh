@@ -31,13 +31,14 @@ source "$(dirname "$0")/budget.sh"
 mkdir -p "$root"
 exec >>"$root/lease.log" 2>&1
 echo "lease: start $(date -u +%FT%TZ) on $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null)"
-# gpu_check NAME TEST_FILE TEST_NAME BENCH_ARGS...: a GPU-only test (ROOT/NAME_test.log; ROOT/NAME_ok once it
+# gpu_check NAME TEST_FILE TEST_NAME BENCH_ARGS...: a GPU-only test, in this process (`-o addopts=`: no xdist
+# workers; the wheelhouse has no pytest-xdist) (ROOT/NAME_test.log; ROOT/NAME_ok once it
 # passed), then `python -m decap_diff.bench BENCH_ARGS` (ROOT/bench_NAME.json); skipped once its test log exists
 gpu_check() {
   local name=$1 file=$2 test=$3; shift 3
   [ -f "$root/${name}_test.log" ] && return
-  timeout 300 python -m pytest "$file" -q -x -k "$test" -p no:cacheprovider >"$root/${name}_test.log" 2>&1 \
-    && touch "$root/${name}_ok"
+  timeout 300 python -m pytest "$file" -q -x -k "$test" -p no:cacheprovider -o addopts= \
+    >"$root/${name}_test.log" 2>&1 && touch "$root/${name}_ok"
   echo "lease: $name graph test $([ -f "$root/${name}_ok" ] && echo passed || echo failed) $(date -u +%T)"
   timeout 240 python -m decap_diff.bench "$@" --json "$root/bench_${name}.json" >"$root/bench_${name}.log" 2>&1
   echo "lease: bench $* rc=$? $(date -u +%T)"

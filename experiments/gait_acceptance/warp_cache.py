@@ -55,7 +55,8 @@ def main() -> None:
     else:
         import pytest
 
-        rc = pytest.main(["-q", "-x", "-p", "no:cacheprovider", *args.pytest_args])
+        # in this process (no xdist workers: the modules to compile are the ones this process loads)
+        rc = pytest.main(["-q", "-x", "-p", "no:cacheprovider", "-o", "addopts=", *args.pytest_args])
         if rc not in (0, 5):
             raise SystemExit(f"warp_cache: the workload failed (pytest rc {rc}); no cache written")
         from warp._src.context import user_modules
