@@ -176,7 +176,8 @@ class TrainCfg:
             skips them.
         exports: The deployment files written beside ``policy.pt`` per network (:mod:`decap_diff.policies.export`):
             any of ``onnx``, ``torchscript`` and ``program``; ``[]`` writes the bundle alone (what the experiment
-            runners' ``--tiny`` smoke tests do: the ONNX export alone takes about 5 s per network on a CPU).
+            runners' ``--tiny`` smoke tests do: on a CPU the ONNX export takes about 9 s for a run's first network,
+            3 s for the next).
         rollout: ``eager``, ``graph`` (each policy step of the rollouts replays CUDA graphs of the act and of the
             env's torch side around the physics graph) or ``auto`` (``graph`` on one CUDA device, else ``eager``):
             see :mod:`decap_diff.policies.rollout`. The default stays ``eager`` until the graph path has run on a GPU
