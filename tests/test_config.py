@@ -50,11 +50,10 @@ def test_a_bad_value_is_named_with_its_valid_range(key, value, message):
     assert message in str(info.value)
 
 
-def test_the_export_kinds_are_the_exporters():
-    from decap_diff.conf.schema import EXPORT_KINDS
+def test_every_exporter_runs_by_default():
     from decap_diff.policies.export import EXPORTS
 
-    assert tuple(EXPORTS) == EXPORT_KINDS == tuple(Config().train.exports)
+    assert tuple(Config().train.exports) == tuple(EXPORTS) == ("onnx", "torchscript", "program")
 
 
 def test_every_bad_value_is_listed_at_once():

@@ -23,9 +23,6 @@ side around the physics graph; ``auto`` is ``graph`` on one CUDA device and ``ea
 :mod:`decap_diff.policies.rollout`)."""
 LOGGERS = ("tensorboard", "wandb")
 """Values of ``train.logger``."""
-EXPORT_KINDS = ("onnx", "torchscript", "program")
-"""Values of ``train.exports``: the keys of :data:`decap_diff.policies.export.EXPORTS` (not imported here: it loads
-torch's exporters)."""
 
 
 @dataclass
@@ -149,6 +146,13 @@ class LearnableUpdateCfg:
     gain_max_step: float = 0.1
 
 
+def _export_kinds() -> tuple[str, ...]:
+    """Values of ``train.exports``: the keys of :data:`decap_diff.policies.export.EXPORTS`."""
+    from decap_diff.policies.export import EXPORTS
+
+    return tuple(EXPORTS)
+
+
 @dataclass
 class TrainCfg:
     """Training loop settings.
@@ -195,7 +199,7 @@ class TrainCfg:
     eval_steps: int = 500
     eval_at: list[int] = field(default_factory=list)
     quality: bool = True
-    exports: list[str] = field(default_factory=lambda: list(EXPORT_KINDS))
+    exports: list[str] = field(default_factory=lambda: list(_export_kinds()))
     rollout: str = "eager"  # "auto" once the graph path has been checked on a GPU (benchmarks/README.md)
     ppo: PPOCfg = field(default_factory=PPOCfg)
     collect: CollectCfg = field(default_factory=CollectCfg)
@@ -282,8 +286,8 @@ def validate(cfg: Config) -> None:
         at_least(f"train.ppo.{key}", getattr(ppo, key), 1)
     positive("train.ppo.learning_rate", ppo.learning_rate)
     need(ppo.update in PPO_UPDATES, "train.ppo.update", ppo.update, f"valid: {', '.join(PPO_UPDATES)}")
-    need(set(train.exports) <= set(EXPORT_KINDS), "train.exports", list(train.exports),
-         f"valid: {', '.join(EXPORT_KINDS)}")
+    need(set(train.exports) <= set(_export_kinds()), "train.exports", list(train.exports),
+         f"valid: {', '.join(_export_kinds())}")
     need(train.rollout in ROLLOUTS, "train.rollout", train.rollout, f"valid: {', '.join(ROLLOUTS)}")
     at_least("train.learnable.interval", train.learnable.interval, 1)
     at_least("train.learnable.worlds", train.learnable.worlds, 1)
