@@ -370,7 +370,7 @@ def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
         PriorSpec,
         save_bundle,
     )
-    from decap_diff.policies.export import EXPORTS
+    from decap_diff.policies.export import export_files
     from decap_diff.policies.rsl import extract_actor
 
     spec = env.spec
@@ -401,15 +401,9 @@ def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
         git_commit=git_commit(),
     )
     path = save_bundle(bundle, run_dir / "policy.pt")
-    for noisy in ("onnxscript", "onnx_ir", "torch.onnx"):  # INFO chatter of the exporter under Hydra's logging
-        logging.getLogger(noisy).setLevel(logging.WARNING)
-    for name in networks:
-        for kind in cfg.train.exports:
-            export, suffix = EXPORTS[kind]
-            try:
-                export(bundle, name, run_dir / f"policy_{name}{suffix}")
-            except Exception as exc:  # the exports are conveniences; the bundle is the artifact
-                log.warning("%s export of %s failed: %s", kind, name, exc)
+    # the exports are conveniences, the bundle is the artifact: a failed one is a warning
+    export_files(bundle, run_dir, cfg.train.exports,
+                 on_error=lambda kind, name, exc: log.warning("%s export of %s failed: %s", kind, name, exc))
     return path
 
 

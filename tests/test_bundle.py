@@ -201,6 +201,55 @@ def test_torchscript_and_program_exports_match_the_bundle(saved: tuple[Path, MLP
         torch.jit.load(str(saved[0]))
 
 
+def test_export_files_hands_a_failed_export_on_and_writes_the_rest(saved: tuple[Path, MLPModel], tmp_path: Path,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """A failing exporter raises without ``on_error``; with it, it is reported per network and the others run."""
+    from decap_diff.policies import export
+
+    def broken(bundle, name, path):
+        raise RuntimeError(f"no {name}")
+
+    monkeypatch.setitem(export.EXPORTS, "onnx", (broken, ".onnx"))
+    bundle = load_bundle(saved[0])
+    first, second = bundle.networks
+    with pytest.raises(RuntimeError, match=f"no {first}"):
+        export.export_files(bundle, tmp_path, ["onnx", "torchscript"])
+    failed = []
+    written = export.export_files(bundle, tmp_path, ["onnx", "torchscript"],
+                                  on_error=lambda kind, name, exc: failed.append((kind, name, str(exc))))
+    assert failed == [("onnx", first, f"no {first}"), ("onnx", second, f"no {second}")]
+    assert [p.name for p in written] == [f"policy_{first}.jit.pt", f"policy_{second}.jit.pt"]
+
+
+def test_export_cli_writes_checked_files_and_refuses_bad_input(saved: tuple[Path, MLPModel], tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture) -> None:
+    """``python -m decap_diff.policies.export``: the chosen kinds for both networks, matching the bundle; unknown
+    kinds, a corrupt file and another robot's bundle exit 2 and write nothing."""
+    from decap_diff.policies.export import main
+
+    out = tmp_path / "out"
+    assert main([str(saved[0]), "--kinds", "torchscript,program", "--out", str(out), "--robot", "go1"]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["policy_position.jit.pt", "policy_position.pt2", "policy_torque.jit.pt", "policy_torque.pt2"]
+    bundle = load_bundle(saved[0])
+    obs = 3.0 + _obs(3, 9)
+    with torch.no_grad():
+        for network in ("position", "torque"):
+            assert torch.allclose(torch.jit.load(str(out / f"policy_{network}.jit.pt"))(obs),
+                                  bundle.actor(network)(obs), atol=1e-6)
+    capsys.readouterr()
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(saved[0].read_bytes()[:200])
+    empty = tmp_path / "empty"
+    for argv, message in [([str(saved[0]), "--kinds", "onnx,tflite"], "unknown export kind(s) ['tflite']"),
+                          ([str(saved[0]), "--kinds", ","], "names no export kind"),
+                          ([str(corrupt)], "corrupt.pt"),
+                          ([str(saved[0]), "--robot", "cassie"], "cassie")]:
+        assert main([*argv, "--out", str(empty)]) == 2
+        assert message in capsys.readouterr().err
+    assert not empty.exists()
+
+
 @pytest.mark.parametrize(
     ("edit", "message"),
     [

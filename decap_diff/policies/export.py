@@ -143,10 +143,79 @@ EXPORTS = {"onnx": (export_onnx, ".onnx"), "torchscript": (export_torchscript, "
 """Export kind -> (function, file suffix); files are ``policy_<network><suffix>``."""
 
 
-def export_all(bundle: PolicyBundle, folder: str | os.PathLike[str]) -> list[Path]:
-    """Every network of ``bundle`` in every export kind into ``folder`` (``policy_<network><suffix>``)."""
+def check_kinds(kinds) -> list[str]:
+    """``kinds`` as a list, or ValueError naming the unknown ones and the valid ones."""
+    unknown = [kind for kind in kinds if kind not in EXPORTS]
+    if unknown:
+        raise ValueError(f"unknown export kind(s) {unknown}; valid: {', '.join(EXPORTS)}")
+    return list(kinds)
+
+
+def export_files(bundle: PolicyBundle, folder: str | os.PathLike[str], kinds=tuple(EXPORTS),
+                 on_error=None) -> list[Path]:
+    """Every network of ``bundle`` in each export kind of ``kinds`` into ``folder`` (``policy_<network><suffix>``).
+
+    A failed export raises, or with ``on_error(kind, network, exc)`` is handed to it and the rest still run.
+    Returns the paths written.
+    """
+    check_kinds(kinds)
+    for noisy in ("onnxscript", "onnx_ir", "torch.onnx"):  # the exporter's INFO chatter (under Hydra's logging too)
+        logging.getLogger(noisy).setLevel(logging.WARNING)
     out = []
     for name in bundle.networks:
-        for function, suffix in EXPORTS.values():
-            out.append(function(bundle, name, Path(folder) / f"policy_{name}{suffix}"))
+        for kind in kinds:
+            function, suffix = EXPORTS[kind]
+            try:
+                out.append(function(bundle, name, Path(folder) / f"policy_{name}{suffix}"))
+            except Exception as exc:
+                if on_error is None:
+                    raise
+                on_error(kind, name, exc)
     return out
+
+
+def build_parser():
+    import argparse
+
+    parser = argparse.ArgumentParser(
+        prog="python -m decap_diff.policies.export",
+        description="Write a policy bundle's networks as deployment files (policy_<network>.onnx, .jit.pt, .pt2), "
+                    "each checked against the bundle's actions: for a run trained with train.exports=[] or to "
+                    "re-export a bundle.")
+    parser.add_argument("policy", help="policy.pt (a policy bundle)")
+    parser.add_argument("--kinds", default=",".join(EXPORTS),
+                        help=f"comma-separated export kinds ({','.join(EXPORTS)}, the default)")
+    parser.add_argument("--out", help="folder for the files (default: the bundle's folder)")
+    parser.add_argument("--robot", help="refuse a bundle for another robot")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; returns the exit code (0 success, 1 an export failed its check, 2 bad input)."""
+    import sys
+
+    from decap_diff.policies.bundle import BundleError, load_bundle
+
+    args = build_parser().parse_args(argv)
+    kinds = [kind.strip() for kind in args.kinds.split(",") if kind.strip()]
+    try:
+        if not kinds:
+            raise ValueError(f"--kinds names no export kind; valid: {', '.join(EXPORTS)}")
+        check_kinds(kinds)
+        bundle = load_bundle(args.policy, robot=args.robot)
+    except (ValueError, BundleError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    folder = Path(args.out) if args.out else Path(args.policy).resolve().parent
+    folder.mkdir(parents=True, exist_ok=True)
+    failed = []
+    written = export_files(bundle, folder, kinds, on_error=lambda kind, name, exc: failed.append((kind, name, exc)))
+    for path in written:
+        print(path)
+    for kind, name, exc in failed:
+        print(f"error: {kind} export of {name} failed: {exc}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
