@@ -248,6 +248,8 @@ def test_export_cli_writes_checked_files_and_refuses_bad_input(saved: tuple[Path
         assert main([*argv, "--out", str(empty)]) == 2
         assert message in capsys.readouterr().err
     assert not empty.exists()
+    assert main([str(saved[0]), "--out", str(corrupt)]) == 2  # --out names a file
+    assert "corrupt.pt" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

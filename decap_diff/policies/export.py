@@ -203,11 +203,11 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--kinds names no export kind; valid: {', '.join(EXPORTS)}")
         check_kinds(kinds)
         bundle = load_bundle(args.policy, robot=args.robot)
-    except (ValueError, BundleError) as err:
+        folder = Path(args.out) if args.out else Path(args.policy).resolve().parent
+        folder.mkdir(parents=True, exist_ok=True)
+    except (ValueError, BundleError, OSError) as err:  # OSError: --out is a file or not writable
         print(f"error: {err}", file=sys.stderr)
         return 2
-    folder = Path(args.out) if args.out else Path(args.policy).resolve().parent
-    folder.mkdir(parents=True, exist_ok=True)
     failed = []
     written = export_files(bundle, folder, kinds, on_error=lambda kind, name, exc: failed.append((kind, name, exc)))
     for path in written:
