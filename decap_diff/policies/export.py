@@ -143,12 +143,11 @@ EXPORTS = {"onnx": (export_onnx, ".onnx"), "torchscript": (export_torchscript, "
 """Export kind -> (function, file suffix); files are ``policy_<network><suffix>``."""
 
 
-def check_kinds(kinds) -> list[str]:
-    """``kinds`` as a list, or ValueError naming the unknown ones and the valid ones."""
+def check_kinds(kinds) -> None:
+    """Raise ValueError naming the kinds of ``kinds`` that are not in :data:`EXPORTS`, and the valid ones."""
     unknown = [kind for kind in kinds if kind not in EXPORTS]
     if unknown:
         raise ValueError(f"unknown export kind(s) {unknown}; valid: {', '.join(EXPORTS)}")
-    return list(kinds)
 
 
 def export_files(bundle: PolicyBundle, folder: str | os.PathLike[str], kinds=tuple(EXPORTS),
