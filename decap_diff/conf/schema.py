@@ -286,8 +286,8 @@ def validate(cfg: Config) -> None:
         at_least(f"train.ppo.{key}", getattr(ppo, key), 1)
     positive("train.ppo.learning_rate", ppo.learning_rate)
     need(ppo.update in PPO_UPDATES, "train.ppo.update", ppo.update, f"valid: {', '.join(PPO_UPDATES)}")
-    need(set(train.exports) <= set(_export_kinds()), "train.exports", list(train.exports),
-         f"valid: {', '.join(_export_kinds())}")
+    kinds = _export_kinds()
+    need(set(train.exports) <= set(kinds), "train.exports", list(train.exports), f"valid: {', '.join(kinds)}")
     need(train.rollout in ROLLOUTS, "train.rollout", train.rollout, f"valid: {', '.join(ROLLOUTS)}")
     at_least("train.learnable.interval", train.learnable.interval, 1)
     at_least("train.learnable.worlds", train.learnable.worlds, 1)
