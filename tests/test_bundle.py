@@ -202,8 +202,10 @@ def test_torchscript_and_program_exports_match_the_bundle(saved: tuple[Path, MLP
 
 
 def test_export_files_hands_a_failed_export_on_and_writes_the_rest(saved: tuple[Path, MLPModel], tmp_path: Path,
-                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
-    """A failing exporter raises without ``on_error``; with it, it is reported per network and the others run."""
+                                                                   monkeypatch: pytest.MonkeyPatch,
+                                                                   capsys: pytest.CaptureFixture) -> None:
+    """A failing exporter raises without ``on_error``; with it, it is reported per network and the others run; the
+    CLI exits 1 and names it."""
     from decap_diff.policies import export
 
     def broken(bundle, name, path):
@@ -219,6 +221,11 @@ def test_export_files_hands_a_failed_export_on_and_writes_the_rest(saved: tuple[
                                   on_error=lambda kind, name, exc: failed.append((kind, name, str(exc))))
     assert failed == [("onnx", first, f"no {first}"), ("onnx", second, f"no {second}")]
     assert [p.name for p in written] == [f"policy_{first}.jit.pt", f"policy_{second}.jit.pt"]
+    # the CLI: exit 1 naming each failed export, the other kind still written
+    out = tmp_path / "cli"
+    assert export.main([str(saved[0]), "--kinds", "onnx,torchscript", "--out", str(out)]) == 1
+    assert f"error: onnx export of {first} failed: no {first}" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in written)
 
 
 def test_export_cli_writes_checked_files_and_refuses_bad_input(saved: tuple[Path, MLPModel], tmp_path: Path,
