@@ -38,6 +38,10 @@ from decap_diff.distributed import SINGLE, DistInfo
 
 log = logging.getLogger("decap_diff.train")
 
+
+class RunDirError(RuntimeError):
+    """The run directory cannot take this run: nothing to resume there, or another run holds it."""
+
 REPO = Path(__file__).resolve().parents[1]
 CPU_WORLDS, CPU_ITERATIONS, CPU_COLLECT_STEPS, CPU_SAVE_INTERVAL = 16, 50, 150, 10
 GPU_WORLDS, GPU_ITERATIONS, GPU_SAVE_INTERVAL = 4096, 1000, 50
@@ -194,7 +198,9 @@ def _load_position_actor(cfg: Config, scale: Scale, run_dir: Path, env):
     """The trained position policy (rsl-rl MLPModel) from this run or ``position_policy=``."""
     path = _position_checkpoint(cfg, run_dir)
     if not path.exists():
-        raise FileNotFoundError(f"no position policy at {path}: run stage=position first or pass position_policy=")
+        from decap_diff.policies.ppo import CheckpointError
+
+        raise CheckpointError(f"no position policy at {path}: run stage=position first or pass position_policy=")
     alg = _load_position_alg(cfg, path, env)
     alg.eval_mode()
     return alg.actor
@@ -424,7 +430,7 @@ def run(cfg: Config, run_dir: Path) -> dict:
     if dist.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
         if cfg.resume and not (run_dir / "config.yaml").exists():
-            raise FileNotFoundError(f"resume=true, but {run_dir} holds no run (no config.yaml): check hydra.run.dir, "
+            raise RunDirError(f"resume=true, but {run_dir} holds no run (no config.yaml): check hydra.run.dir, "
                                     "or leave resume out to start a new run there")
         check_writable(run_dir, *(run_dir / name for name in ("position", "torque") if (run_dir / name).is_dir()))
         lock = _lock_run_dir(run_dir)
@@ -519,6 +525,11 @@ def _run_stages(cfg: Config, run_dir: Path, spec, dist, scale: Scale) -> dict:
     if "torque" in stages:
         t0 = time.time()
         imitation_path = Path(cfg.imitation) if cfg.imitation else run_dir / "imitation.npz"
+        if not imitation_path.exists() and not cfg.imitation:
+            from decap_diff.imitation import ImitationDataError
+
+            raise ImitationDataError(f"stage=torque needs imitation data, and {imitation_path} does not exist: pass "
+                                     "imitation=FILE (.npz, or the authors' .csv) or run stage=collect here first")
         reference = load_reference(imitation_path, spec, cfg.sim.control_dt)
         schedule = make_schedule(cfg.prior)
         env = LeggedEnv(_env_cfg(cfg, "decap_torque"), _sim_cfg(cfg, scale), reference=reference,
@@ -648,7 +659,7 @@ def _lock_run_dir(run_dir: Path):
         handle.seek(0)
         owner = handle.read().strip() or "another process"
         handle.close()
-        raise RuntimeError(f"{run_dir} is in use by another run ({owner}); wait for it or choose another "
+        raise RunDirError(f"{run_dir} is in use by another run ({owner}); wait for it or choose another "
                            "hydra.run.dir") from None
     handle.seek(0)
     handle.truncate()
@@ -705,15 +716,24 @@ def main() -> None:
     from omegaconf import OmegaConf
 
     from decap_diff import distributed
-    from decap_diff.conf.schema import register
+    from decap_diff.conf.schema import ConfigError, register
+    from decap_diff.imitation import ImitationDataError
+    from decap_diff.policies.ppo import CheckpointError
+    from decap_diff.robots.spec import SpecError
 
+    # bad input: a config value, a file named on the command line, the run directory
+    input_errors = (ConfigError, SpecError, ImitationDataError, CheckpointError, RunDirError, PermissionError)
     wp.config.log_level = wp.LOG_WARNING  # no line per loaded kernel module
     register()
 
     @hydra.main(version_base="1.3", config_path="conf", config_name="config")
     def _app(raw) -> None:
         cfg: Config = OmegaConf.to_object(raw)
-        run(cfg, Path(HydraConfig.get().runtime.output_dir))
+        try:
+            run(cfg, Path(HydraConfig.get().runtime.output_dir))
+        except input_errors as err:  # bad input: one line naming it, not a traceback (what ran is kept on disk)
+            print(f"error: {err}", file=sys.stderr, flush=True)
+            raise SystemExit(2) from None
 
     dist = distributed.init()  # torchrun: join the job before Hydra, so that every rank gets the same run dir
     try:

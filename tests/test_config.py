@@ -83,7 +83,7 @@ def test_a_run_directory_is_locked_while_a_run_writes_into_it(tmp_path):
 
 def test_a_checkpoint_names_its_robot_and_refuses_another(position_env, tmp_path):
     from decap_diff.conf.schema import PPOCfg
-    from decap_diff.policies.ppo import build_ppo, load_checkpoint, save_checkpoint
+    from decap_diff.policies.ppo import CheckpointError, build_ppo, load_checkpoint, save_checkpoint
     from decap_diff.robots import get_spec
 
     path = tmp_path / "checkpoint.pt"
@@ -95,6 +95,14 @@ def test_a_checkpoint_names_its_robot_and_refuses_another(position_env, tmp_path
         load_checkpoint(path, get_spec("cassie_decap"))
     with pytest.raises(ValueError, match="had other figures"):
         load_checkpoint(path, dataclasses.replace(go1, friction=0.8))
+    # a missing or foreign file: one line naming it, without torch's advice to load it unsafely
+    with pytest.raises(CheckpointError, match="missing.pt: no such file"):
+        load_checkpoint(tmp_path / "missing.pt")
+    text = tmp_path / "notes.txt"
+    text.write_text("not a checkpoint\n")
+    with pytest.raises(CheckpointError, match="notes.txt: not a readable checkpoint") as raised:
+        load_checkpoint(text)
+    assert "\n" not in str(raised.value) and "weights_only" not in str(raised.value)
 
 
 def test_a_read_only_run_directory_fails_before_training(tmp_path):

@@ -261,13 +261,16 @@ def test_resume_after_a_kill(tmp_path):
         ("sim.dt=-0.005", ["invalid configuration", "sim.dt=-0.005: must be > 0"]),
         ("train.learnable.gains=true", ["train.learnable.gains=True", "needs prior=learnable (not exponential)"]),
         # a mistyped run dir or a run that never started: stop, do not start from iteration 1
-        ("resume=true", ["resume=true, but", "holds no run (no config.yaml)"]),
+        ("resume=true", ["error: resume=true, but", "holds no run (no config.yaml)"]),
+        # a torque stage in a fresh run dir has no imitation data of its own
+        ("stage=torque", ["error: stage=torque needs imitation data", "pass imitation=FILE"]),
     ],
 )
 def test_config_errors_name_the_bad_option(tmp_path, override, messages):
     result = _train(tmp_path / "run", override)
     assert result.returncode != 0, _log(result)
     output = result.stdout + result.stderr
+    assert "Traceback" not in output, _log(result)  # one line naming the problem, from Hydra or from the run
     for message in messages:
         assert message in output, _log(result)
     assert not (tmp_path / "run" / "summary.json").exists()

@@ -138,6 +138,10 @@ def save_checkpoint(path: Path, alg, iteration: int, env, extra: dict | None = N
         torch.save(state, file)
 
 
+class CheckpointError(ValueError):
+    """A checkpoint file is missing, unreadable, not this library's, or of another robot."""
+
+
 def load_checkpoint(path: Path, spec=None) -> dict:
     """Read a checkpoint written by :func:`save_checkpoint`, with a clear error for anything else.
 
@@ -146,21 +150,25 @@ def load_checkpoint(path: Path, spec=None) -> dict:
         spec: If given, the robot (``RobotSpec``) the checkpoint must belong to: its name and figures (digest) must
             match; checkpoints written before they carried the robot are accepted with a warning.
     """
+    if not Path(path).is_file():
+        raise CheckpointError(f"{path}: no such file")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several unrelated types for corrupt files
-        raise ValueError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from exc
+    except Exception as exc:  # torch raises several unrelated types for corrupt files, some with pages of advice
+        first = (str(exc).strip().splitlines() or [""])[0].split(". ")[0]  # its first sentence
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {first[:120]})") from exc
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not a decap_diff PPO checkpoint")
+        raise CheckpointError(f"{path}: not a decap_diff PPO checkpoint")
     if spec is not None:
         from decap_diff.robots.spec import spec_digest
 
         if "robot" not in state:
             log.warning("%s: written before checkpoints named their robot; assuming %s", path, spec.name)
         elif state["robot"] != spec.name:
-            raise ValueError(f"{path}: a checkpoint of robot {state['robot']!r}, but this run is for {spec.name!r}")
+            raise CheckpointError(f"{path}: a checkpoint of robot {state['robot']!r}, but this run is for "
+                                  f"{spec.name!r}")
         elif state.get("spec_digest") != spec_digest(spec):
-            raise ValueError(f"{path}: robot {spec.name!r} of the checkpoint had other figures (spec digest "
+            raise CheckpointError(f"{path}: robot {spec.name!r} of the checkpoint had other figures (spec digest "
                              f"{state.get('spec_digest')}, now {spec_digest(spec)}): the robot model changed since")
     return state
 
