@@ -245,3 +245,15 @@ def test_sysid_refuses_writing_a_drake_fit_into_the_training_config(capsys):
     with pytest.raises(SystemExit):
         main(["robot=go1", "--reference", "drake", "--write-config"])
     assert "must match the training simulator" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("override", "message"), [("robot=go7", "Could not find 'robot/go7'"),
+                                                   ("sim.dtt=0.01", "Could not override 'sim.dtt'")])
+def test_sysid_names_a_bad_override_without_a_traceback(capsys, override, message):
+    from decap_diff.sim.sysid import main
+
+    with pytest.raises(SystemExit) as exited:
+        main([override])
+    assert exited.value.code == 2
+    err = capsys.readouterr().err
+    assert f"error: overrides {override}: " in err and message in err

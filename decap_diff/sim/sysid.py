@@ -628,7 +628,13 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(message)s")
     start_time = time.perf_counter()
 
-    cfg = _compose(args.overrides)
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        cfg = _compose(args.overrides)
+    except (HydraException, OmegaConfBaseException) as err:  # a mistyped robot or key: say so, not a traceback
+        parser.error(f"overrides {' '.join(args.overrides)}: {err}")
     spec = get_spec(cfg.env.robot)
     sim_cfg = dataclasses.replace(cfg.sim, device="cpu", world_count=args.worlds, graph=False)
     if args.reference == "drake":
