@@ -292,9 +292,12 @@ def main(argv: list[str] | None = None) -> int:
 
     from decap_diff.priors import ExponentialSchedule
     from decap_diff.sim.env import EnvCfg, LeggedEnv
-    from decap_diff.sim.model import SimCfg, device_name, resolve_device
+    from decap_diff.sim.model import DeviceError, SimCfg, device_name, resolve_device
 
-    device = resolve_device(args.device)
+    try:
+        device = resolve_device(args.device)
+    except DeviceError as err:
+        parser.error(str(err))
     if device == "cpu":
         torch.set_num_threads(1)  # see decap_diff.train: the thread pool contends with Warp on small machines
     sim = SimCfg(device=device, world_count=args.worlds)

@@ -95,13 +95,13 @@ class DistInfo:
         """
         from decap_diff.sim.model import resolve_device
 
+        expected = f"cuda:{self.local_rank}"
+        if self.enabled and requested not in ("", "cpu", "cuda", expected):
+            raise ValueError(f"sim.device={requested} on local rank {self.local_rank}: under torchrun each rank "
+                             f"simulates on its own GPU; use sim.device=cuda (or leave it empty) or sim.device=cpu")
         device = resolve_device(requested)
         if not self.enabled or not device.startswith("cuda"):
             return device
-        expected = f"cuda:{self.local_rank}"
-        if requested not in ("", "cuda", expected):
-            raise ValueError(f"sim.device={requested} on local rank {self.local_rank}: under torchrun each rank "
-                             f"simulates on its own GPU; use sim.device=cuda (or leave it empty) or sim.device=cpu")
         count = torch.cuda.device_count()
         if self.local_rank >= count:
             raise ValueError(f"local rank {self.local_rank} has no GPU ({count} visible): start at most {count} "

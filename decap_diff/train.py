@@ -720,9 +720,11 @@ def main() -> None:
     from decap_diff.imitation import ImitationDataError
     from decap_diff.policies.ppo import CheckpointError
     from decap_diff.robots.spec import SpecError
+    from decap_diff.sim.model import DeviceError
 
-    # bad input: a config value, a file named on the command line, the run directory
-    input_errors = (ConfigError, SpecError, ImitationDataError, CheckpointError, RunDirError, PermissionError)
+    # bad input: a config value, a device, a file named on the command line, the run directory
+    input_errors = (ConfigError, DeviceError, SpecError, ImitationDataError, CheckpointError, RunDirError,
+                    PermissionError)
     wp.config.log_level = wp.LOG_WARNING  # no line per loaded kernel module
     register()
 

@@ -210,3 +210,23 @@ def test_cassie_and_daisy_train_their_torque_stage_on_the_authors_randomization(
     assert is_identity(_env_cfg(cfg, "position").randomization)  # the teacher: the nominal robot
     assert is_identity(_env_cfg(cfg, "decap_torque", randomized=False).randomization)  # collection, evaluation
     assert is_identity(_env_cfg(_composed(f"robot={robot}", "randomization=none"), "decap_torque").randomization)
+
+
+def test_a_device_is_checked_against_the_machine():
+    import warp as wp
+
+    from decap_diff.sim.model import DeviceError, resolve_device
+
+    gpus = wp.get_cuda_device_count() if wp.is_cuda_available() else 0
+    assert resolve_device("cpu") == "cpu"
+    assert resolve_device("") == ("cuda:0" if gpus else "cpu")
+    for name in ("gpu", "cuda:x", "cpu:0"):
+        with pytest.raises(DeviceError, match=f"device '{name}': expected cpu, cuda or cuda:N"):
+            resolve_device(name)
+    with pytest.raises(DeviceError, match=f"device 'cuda:{gpus}': this machine has {gpus} CUDA device"):
+        resolve_device(f"cuda:{gpus}")
+    if gpus:
+        assert resolve_device("cuda") == "cuda"
+    else:
+        with pytest.raises(DeviceError, match="has 0 CUDA device"):
+            resolve_device("cuda")

@@ -264,6 +264,7 @@ def test_resume_after_a_kill(tmp_path):
         ("resume=true", ["error: resume=true, but", "holds no run (no config.yaml)"]),
         # a torque stage in a fresh run dir has no imitation data of its own
         ("stage=torque", ["error: stage=torque needs imitation data", "pass imitation=FILE"]),
+        ("sim.device=gpu", ["error: device 'gpu': expected cpu, cuda or cuda:N"]),
     ],
 )
 def test_config_errors_name_the_bad_option(tmp_path, override, messages):

@@ -60,13 +60,30 @@ class SimCfg:
         return self.dt * self.decimation
 
 
+class DeviceError(ValueError):
+    """A simulation device that is not a device name or is not on this machine."""
+
+
 def resolve_device(device: str) -> str:
-    """``device`` itself, or ``cuda:0`` when empty and CUDA is present, else ``cpu``."""
-    if device:
-        return device
+    """``device`` itself, checked to exist here, or ``cuda:0`` when empty and CUDA is present, else ``cpu``.
+
+    Raises:
+        DeviceError: ``device`` is neither ``cpu``, ``cuda`` nor ``cuda:N``, or names a GPU this machine lacks.
+    """
     import warp as wp
 
-    return "cuda:0" if wp.is_cuda_available() else "cpu"
+    if not device:
+        return "cuda:0" if wp.is_cuda_available() else "cpu"
+    if device == "cpu":
+        return device
+    kind, _, index = device.partition(":")
+    if kind != "cuda" or (index and not index.isdigit()):
+        raise DeviceError(f"device {device!r}: expected cpu, cuda or cuda:N (or empty: CUDA when present)")
+    count = wp.get_cuda_device_count() if wp.is_cuda_available() else 0
+    if int(index or 0) >= count:
+        raise DeviceError(f"device {device!r}: this machine has {count} CUDA device(s) that Warp can use; pass "
+                          "cpu, or leave the device empty to take CUDA when present")
+    return device
 
 
 def device_name(device: str) -> str:
