@@ -718,13 +718,14 @@ def main() -> None:
     from decap_diff import distributed
     from decap_diff.conf.schema import ConfigError, register
     from decap_diff.imitation import ImitationDataError
-    from decap_diff.policies.ppo import CheckpointError
+    from decap_diff.policies.ppo import CheckpointError, TrainingDiverged
     from decap_diff.robots.spec import SpecError
     from decap_diff.sim.model import DeviceError
 
-    # bad input: a config value, a device, a file named on the command line, the run directory
-    input_errors = (ConfigError, DeviceError, SpecError, ImitationDataError, CheckpointError, RunDirError,
-                    PermissionError)
+    # errors that name their cause: bad input (a config value, a device, a file named on the command line, the run
+    # directory) and a diverged PPO update
+    named_errors = (ConfigError, DeviceError, SpecError, ImitationDataError, CheckpointError, RunDirError,
+                    PermissionError, TrainingDiverged)
     wp.config.log_level = wp.LOG_WARNING  # no line per loaded kernel module
     register()
 
@@ -733,9 +734,9 @@ def main() -> None:
         cfg: Config = OmegaConf.to_object(raw)
         try:
             run(cfg, Path(HydraConfig.get().runtime.output_dir))
-        except input_errors as err:  # bad input: one line naming it, not a traceback (what ran is kept on disk)
+        except named_errors as err:  # one line naming it, not a traceback (what ran is kept on disk)
             print(f"error: {err}", file=sys.stderr, flush=True)
-            raise SystemExit(2) from None
+            raise SystemExit(1 if isinstance(err, TrainingDiverged) else 2) from None
 
     dist = distributed.init()  # torchrun: join the job before Hydra, so that every rank gets the same run dir
     try:

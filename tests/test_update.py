@@ -77,3 +77,38 @@ def test_checkpoint_round_trip_keeps_a_plain_rate(position_env, tmp_path):
     _rollout(position_env, again)
     again.update()  # re-binds the loaded rate to the device tensor
     assert all(g["lr"] is update.lr for g in again.optimizer.param_groups)
+
+
+def test_a_diverged_update_stops_the_stage_and_keeps_the_last_checkpoint(position_env, tmp_path):
+    """A non-finite loss, or parameters an update left non-finite, stop the stage with an error naming the iteration,
+    before a checkpoint overwrites the last finite one."""
+    from decap_diff.policies.ppo import TrainingDiverged, build_ppo, load_checkpoint, train_stage
+
+    alg = build_ppo(position_env, PPOCfg(num_steps_per_env=2, num_mini_batches=1, num_learning_epochs=1), seed=0)
+    update, updates = alg.update, []
+
+    def nan_loss() -> dict:
+        losses = update()
+        updates.append(losses)
+        if len(updates) == 3:
+            losses["surrogate"] = float("nan")
+        return losses
+
+    alg.update = nan_loss
+    with pytest.raises(TrainingDiverged, match=r"\[position\] PPO diverged at iteration 3: non-finite surrogate loss; "
+                                               r".*checkpoint.pt still holds iteration 2: resume=true"):
+        train_stage(position_env, alg, "position", 6, tmp_path, None, save_interval=2, log_interval=100)
+    assert len(updates) == 3 and load_checkpoint(tmp_path / "checkpoint.pt")["iteration"] == 2
+
+    def poisoned() -> dict:  # the losses of the update look fine; the parameters it leaves are not
+        losses = update()
+        next(alg.actor.parameters()).data[0] = float("nan")
+        return losses
+
+    alg.update = poisoned
+    with pytest.raises(TrainingDiverged, match="iteration 3: non-finite network parameters; .* holds iteration 2"):
+        train_stage(position_env, alg, "position", 6, tmp_path, None, start_iteration=2, save_interval=1,
+                    log_interval=100)
+    state = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert state["iteration"] == 2
+    assert all(torch.isfinite(value).all() for value in state["actor_state_dict"].values())

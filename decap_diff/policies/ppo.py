@@ -173,6 +173,23 @@ def load_checkpoint(path: Path, spec=None) -> dict:
     return state
 
 
+class TrainingDiverged(RuntimeError):
+    """A PPO update gave non-finite losses or network parameters: the stage stops before it checkpoints them."""
+
+
+def _diverged(name: str, iteration: int, what: str, checkpoint: Path, saved: int | None) -> TrainingDiverged:
+    kept = (f"{checkpoint} still holds iteration {saved}: resume=true continues from it (a lower "
+            "train.ppo.learning_rate or train.ppo.max_grad_norm may keep it finite)" if saved is not None
+            else "no checkpoint was written yet")
+    return TrainingDiverged(f"[{name}] PPO diverged at iteration {iteration}: {what}; the stage stops, and {kept}")
+
+
+def _finite_parameters(alg) -> bool:
+    """Whether every actor and critic parameter is finite (one reduction and host read)."""
+    params = [*alg.actor.parameters(), *alg.critic.parameters()]
+    return bool(torch.stack([torch.isfinite(p).all() for p in params]).all())
+
+
 @dataclass
 class StageResult:
     """What a finished PPO stage reports (for ``summary.json``); ``param_digests`` holds the
@@ -306,12 +323,16 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
     stats: dict = {}
     fps_sum, fps_count = 0.0, 0
     warm_start = None  # end of this segment's first iteration: the ETA leaves out its compile and capture time
+    saved = start_iteration or None  # the iteration checkpoint.pt holds
     for it in range(start_iteration, iterations):
         t0 = time.time()
         obs = collect_rollout(env, alg, obs, rollout)
         t1 = time.time()
         losses = alg.update()
         t2 = time.time()
+        bad = sorted(key for key, value in losses.items() if isinstance(value, float) and not math.isfinite(value))
+        if bad:  # the networks are garbage from here on: stop before a checkpoint overwrites the last good one
+            raise _diverged(name, it + 1, f"non-finite {', '.join(bad)} loss", out_dir / "checkpoint.pt", saved)
         stats = dist.reduce_stats(env.pop_episode_stats())
         if between_iterations is not None:
             stats.update(between_iterations(it, stats))
@@ -341,9 +362,12 @@ def train_stage(env, alg, name: str, iterations: int, out_dir: Path, writer, *, 
         if not dist.is_main:
             continue
         if done % save_interval == 0 or done == iterations:
+            if not _finite_parameters(alg):
+                raise _diverged(name, done, "non-finite network parameters", out_dir / "checkpoint.pt", saved)
             save_checkpoint(out_dir / "checkpoint.pt", alg, done, env,
                             {"stage_wall_s": resumed_wall_s + time.time() - stage_start})
             keep_history(out_dir, done, keep_checkpoints)
+            saved = done
         if warm_start is None:
             warm_start = time.time()
         if done % log_interval == 0 or done == iterations or it == start_iteration:
