@@ -24,30 +24,40 @@
 # installed versions, three transfers) and `python experiments/gait_acceptance/warp_cache.py` (.whl/warpcache.tar,
 # sm_90 CUBINs of the modules the tests and stages load). gpu_call.sh is the command of each GPU call: it installs
 # the parts, unpacks the cache and starts this script in the background on /tmp/lease.
+#
+# Before a lease, dry-run it on the CPU, so that a script or command line that drifted fails here and not on scarce
+# GPU time: LEASE_TINY (training overrides) is added to every training command and the benchmarks run at CPU sizes
+# (the GPU-only tests skip, and a skipped test counts as not passed). With FROM, or CHECKS_ONLY=1, as on the GPU:
+#   LEASE_TINY="sim.device=cpu sim.world_count=2 train.iterations=2 train.collect.steps=20" \
+#     bash experiments/gait_acceptance/gpu_lease.sh /tmp/dry; tail /tmp/dry/lease.log
 set -u
 root=${1:-runs/go1_acceptance}
 NAME=lease
 source "$(dirname "$0")/budget.sh"
+read -r -a tiny <<<"${LEASE_TINY:-}"
+# bench_size WORLDS STEPS: the benchmark's device and size (on the CPU with LEASE_TINY)
+bench_size() { if [ -n "${LEASE_TINY:-}" ]; then echo --device cpu --worlds 2 --steps 2; else
+               echo --device cuda --worlds "$1" --steps "$2"; fi; }
 mkdir -p "$root"
 exec >>"$root/lease.log" 2>&1
-echo "lease: start $(date -u +%FT%TZ) on $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null)"
+echo "lease: start $(date -u +%FT%TZ) on $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null)" \
+  "${LEASE_TINY:+(dry run: $LEASE_TINY)}"
 # gpu_check NAME TEST_FILE TEST_NAME BENCH_ARGS...: a GPU-only test, in this process (`-o addopts=`: no xdist
-# workers; the wheelhouse has no pytest-xdist) (ROOT/NAME_test.log; ROOT/NAME_ok once it
-# passed), then `python -m decap_diff.bench BENCH_ARGS` (ROOT/bench_NAME.json); skipped once its test log exists
+# workers; the wheelhouse has no pytest-xdist) (ROOT/NAME_test.log; ROOT/NAME_ok once it passed: skipped is
+# not passed), then `python -m decap_diff.bench BENCH_ARGS` (ROOT/bench_NAME.json); skipped once its test log exists
 gpu_check() {
   local name=$1 file=$2 test=$3; shift 3
   [ -f "$root/${name}_test.log" ] && return
   timeout 300 python -m pytest "$file" -q -x -k "$test" -p no:cacheprovider -o addopts= \
-    >"$root/${name}_test.log" 2>&1 && touch "$root/${name}_ok"
-  echo "lease: $name graph test $([ -f "$root/${name}_ok" ] && echo passed || echo failed) $(date -u +%T)"
+    >"$root/${name}_test.log" 2>&1 && grep -q "[0-9] passed" "$root/${name}_test.log" && touch "$root/${name}_ok"
+  echo "lease: $name graph test $([ -f "$root/${name}_ok" ] && echo passed || echo "not passed") $(date -u +%T)"
   timeout 240 python -m decap_diff.bench "$@" --json "$root/bench_${name}.json" >"$root/bench_${name}.log" 2>&1
   echo "lease: bench $* rc=$? $(date -u +%T)"
 }
-gpu_check rollout tests/test_rollout.py graph_rollout_matches_eager train --device cuda --worlds 4096 --steps 20 \
-  --rollout eager,graph
-gpu_check learnable tests/test_diff.py graph_replay_equals_eager learnable --device cuda --worlds 4096 --steps 10
+gpu_check rollout tests/test_rollout.py graph_rollout_matches_eager train $(bench_size 4096 20) --rollout eager,graph
+gpu_check learnable tests/test_diff.py graph_replay_equals_eager learnable $(bench_size 4096 10)
 # the env step against raw physics (the benchmarks README's open re-measurement after d4434ab)
-[ -f "$root/bench_env.json" ] || { timeout 180 python -m decap_diff.bench env --device cuda --worlds 4096 --steps 200 \
+[ -f "$root/bench_env.json" ] || { timeout 180 python -m decap_diff.bench env $(bench_size 4096 200) \
   --json "$root/bench_env.json" >"$root/bench_env.log" 2>&1; echo "lease: bench env rc=$? $(date -u +%T)"; }
 [ -n "${CHECKS_ONLY:-}" ] && { echo "lease: done (checks only) $(date -u +%FT%TZ)"; exit 0; }
 mode=eager
@@ -58,7 +68,8 @@ echo "lease: train.rollout=$mode, train.learnable.graph=$learnable_graph"
 # torque_stage DIR PRIOR POSITION_CHECKPOINT IMITATION: a torque stage from a trained position policy (resumed)
 torque_stage() {
   finished "$1" || run python -m decap_diff.train robot=go1 stage=torque prior="$2" position_policy="$3" \
-    imitation="$4" train.learnable.graph=$learnable_graph train.rollout=$mode "$(resume "$1")" hydra.run.dir="$1" \
+    imitation="$4" train.learnable.graph=$learnable_graph train.rollout=$mode "${tiny[@]}" "$(resume "$1")" \
+    hydra.run.dir="$1" \
     || { echo "lease: $2 stage stopped"; exit 1; }
 }
 # diff_record EXPONENTIAL_RUN: issue 17's speed record (ROOT/diff.json) against ROOT/learnable
@@ -77,16 +88,16 @@ if [ -n "${FROM:-}" ]; then
   exit 0
 fi
 main=$root/main
-finished "$main" || run python -m decap_diff.train robot=go1 train.rollout=$mode "$(resume "$main")" \
+finished "$main" || run python -m decap_diff.train robot=go1 train.rollout=$mode "${tiny[@]}" "$(resume "$main")" \
   hydra.run.dir="$main" || { echo "lease: default run stopped"; exit 1; }
 torque_stage "$root/learnable" learnable "$main/position/checkpoint.pt" "$main/imitation.npz"
 diff_record "$main"
 stage_table() { python benchmarks/stages.py --main "$main" --learnable "$root/learnable" "$@" --json "$root/stages.json"; }
 stage_table
-bash "$(dirname "$0")/run.sh" "$root" train.rollout=$mode || { echo "lease: acceptance stopped"; exit 1; }
+bash "$(dirname "$0")/run.sh" "$root" train.rollout=$mode "${tiny[@]}" || { echo "lease: acceptance stopped"; exit 1; }
 [ -f "$root/packed.json" ] || python -m decap_diff.bench packed --runs 4 --root "$root/packed" \
   --json "$root/packed.json" -- robot=go1 stage=torque position_policy="$main/position/checkpoint.pt" \
   imitation="$main/imitation.npz" train.iterations=200 train.quality=false train.eval_steps=0 \
-  train.rollout=$mode || echo "lease: packed benchmark failed"
+  train.rollout=$mode "${tiny[@]}" || echo "lease: packed benchmark failed"
 [ -f "$root/packed.json" ] && stage_table --packed "$root/packed.json"
 echo "lease: done $(date -u +%FT%TZ)"
