@@ -255,12 +255,14 @@ def learnable_comparison(env, updates: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from decap_diff.deploy.cli import device
+
     parser = argparse.ArgumentParser(prog="python -m decap_diff.bench", description=__doc__.split("\n")[0],
                                      usage="%(prog)s MODE [options] [-- TRAIN_OVERRIDES (packed)]")
     parser.add_argument("mode", choices=("physics", "env", "train", "profile", "update", "packed", "learnable"))
     parser.add_argument("--robot", default="go1")
     parser.add_argument("--action-mode", default="decap_torque", choices=("position", "torque", "decap_torque"))
-    parser.add_argument("--device", default="", help="cuda, cuda:N or cpu (default: CUDA when present)")
+    parser.add_argument("--device", type=device, default="", help="cuda, cuda:N or cpu (default: CUDA when present)")
     parser.add_argument("--worlds", type=positive(int), default=4096)
     parser.add_argument("--steps", type=positive(int), default=200, help="env steps to time (iterations for train)")
     parser.add_argument("--iterations", type=positive(int), default=None,
@@ -292,12 +294,9 @@ def main(argv: list[str] | None = None) -> int:
 
     from decap_diff.priors import ExponentialSchedule
     from decap_diff.sim.env import EnvCfg, LeggedEnv
-    from decap_diff.sim.model import DeviceError, SimCfg, device_name, resolve_device
+    from decap_diff.sim.model import SimCfg, device_name, resolve_device
 
-    try:
-        device = resolve_device(args.device)
-    except DeviceError as err:
-        parser.error(str(err))
+    device = resolve_device(args.device)
     if device == "cpu":
         torch.set_num_threads(1)  # see decap_diff.train: the thread pool contends with Warp on small machines
     sim = SimCfg(device=device, world_count=args.worlds)

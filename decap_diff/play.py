@@ -580,7 +580,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--worlds", type=cli.positive(int), default=1,
                         help="parallel worlds per controller; world i uses seed SEED + i (1)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first world (0)")
-    parser.add_argument("--device", default="", help="cpu, cuda or cuda:N (default: CUDA when present)")
+    parser.add_argument("--device", type=cli.device, default="",
+                        help="cpu, cuda or cuda:N (default: CUDA when present)")
     parser.add_argument("--json", help="write the metrics per rollout and the aggregates here")
     parser.add_argument("--terrain", default="flat", choices=("flat", "boards", "steps", "heightfield"),
                         help="ground (flat); with --level >= 1 the seeded terrain verify/drake_rollout.py builds "

@@ -230,3 +230,11 @@ def test_a_device_is_checked_against_the_machine():
     else:
         with pytest.raises(DeviceError, match="has 0 CUDA device"):
             resolve_device("cuda")
+    # the command lines' --device (decap_diff.deploy.cli.device): kept as given, or a usage error naming it
+    import argparse
+
+    from decap_diff.deploy import cli
+
+    assert cli.device("") == "" and cli.device("cpu") == "cpu"
+    with pytest.raises(argparse.ArgumentTypeError, match="device 'gpu': expected cpu, cuda or cuda:N"):
+        cli.device("gpu")

@@ -278,8 +278,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seeds", type=cli.positive(int), default=10, help="seeds per controller (10)")
     parser.add_argument("--out", help="output folder (default: sim2sim next to the policy)")
     parser.add_argument("--dt", type=cli.positive(float), default=0.002, help="Drake physics step [s] (0.002)")
-    parser.add_argument("--device", default="", help="Newton device: cpu, cuda or cuda:N (default: CUDA when "
-                        "present)")
+    parser.add_argument("--device", type=cli.device, default="",
+                        help="Newton device: cpu, cuda or cuda:N (default: CUDA when present)")
     parser.add_argument("--jobs", type=cli.positive(int), default=None,
                         help="Drake worker processes (default: cores − 1, the Newton run takes one)")
     return parser

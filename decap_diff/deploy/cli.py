@@ -29,6 +29,18 @@ def non_negative_int(text: str) -> int:
     return value
 
 
+def device(text: str) -> str:
+    """An argparse type: a simulation device this machine has (``cpu``, ``cuda``, ``cuda:N``; empty: CUDA when
+    present), kept as given."""
+    from decap_diff.sim.model import DeviceError, resolve_device
+
+    try:
+        resolve_device(text)
+    except DeviceError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    return text
+
+
 def levels(text: str) -> list[int]:
     """An argparse type: comma-separated roughness levels >= 0, sorted, without repeats."""
     try:

@@ -1990,6 +1990,7 @@ def gradient_check(
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m decap_diff.sim.diff --check ...``: gradient check, JSON on stdout (and in ``--json FILE``)."""
+    from decap_diff.deploy.cli import device
     from decap_diff.robots import get_spec, robot_names
 
     parser = argparse.ArgumentParser(prog="python -m decap_diff.sim.diff", description=__doc__.split("\n")[0])
@@ -1998,7 +1999,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--worlds", type=int, default=2)
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--dt", type=float, default=0.0005)
-    parser.add_argument("--device", default="", help="cpu, cuda or cuda:N (default: CUDA when present)")
+    parser.add_argument("--device", type=device, default="", help="cpu, cuda or cuda:N (default: CUDA when present)")
     parser.add_argument("--solver", default="featherstone")
     parser.add_argument("--collide-every", type=int, default=1, help="physics steps per collision pass")
     parser.add_argument("--groups", default="", help="comma-separated joint-name patterns, one group each "

@@ -68,10 +68,12 @@ def plot(label: str, traces: dict[str, dict], dt: float, spec, path: Path) -> No
 
 
 def main() -> int:
+    from decap_diff.deploy.cli import device
+
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("policies", nargs="+", help="LABEL=POLICY (a policy.pt bundle)")
     p.add_argument("--seconds", type=float, default=10.0)
-    p.add_argument("--device", default="", help="cpu or cuda (default: CUDA when present)")
+    p.add_argument("--device", type=device, default="", help="cpu or cuda (default: CUDA when present)")
     p.add_argument("--out", default="", help="experiment directory (default: next to run.py)")
     p.add_argument("--rerun", action="store_true", help="also write a rerun recording per bundle (decap_diff.play)")
     args = p.parse_args()
