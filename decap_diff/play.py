@@ -608,8 +608,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     import warp as wp
 
-    wp.config.quiet = True  # no init banner
-    wp.config.log_level = wp.LOG_WARNING  # no "Module ... load" line per kernel module on stdout
+    wp.config.log_level = wp.LOG_WARNING  # no init banner, no "Module ... load" line per kernel module on stdout
     cfg = PlayCfg(duration=args.duration, worlds=args.worlds, seed=args.seed, device=args.device,
                   command_range=args.command_range, max_tilt=args.max_tilt, min_base_height=args.min_base_height,
                   terrain=args.terrain, level=args.level, terrain_size=args.terrain_size,

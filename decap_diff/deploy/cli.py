@@ -31,13 +31,20 @@ def non_negative_int(text: str) -> int:
 
 def device(text: str) -> str:
     """An argparse type: a simulation device this machine has (``cpu``, ``cuda``, ``cuda:N``; empty: CUDA when
-    present), kept as given."""
+    present), kept as given. Checking a CUDA device starts Warp, without its banner."""
+    if not text:
+        return text
+    import warp as wp
+
     from decap_diff.sim.model import DeviceError, resolve_device
 
+    level, wp.config.log_level = wp.config.log_level, max(wp.config.log_level, wp.LOG_WARNING)  # Warp's banner
     try:
         resolve_device(text)
     except DeviceError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
+    finally:
+        wp.config.log_level = level
     return text
 
 

@@ -82,8 +82,7 @@ def main() -> int:
     torch.set_num_threads(1)
     import warp as wp
 
-    wp.config.quiet = True
-    wp.config.log_level = wp.LOG_WARNING
+    wp.config.log_level = wp.LOG_WARNING  # no init banner, no line per loaded module
     from decap_diff.play import available_controllers, check_bundle, command_range_of
     from decap_diff.policies.bundle import BundleError, load_bundle
 
