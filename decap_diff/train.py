@@ -431,7 +431,9 @@ def run(cfg: Config, run_dir: Path) -> dict:
         run_dir.mkdir(parents=True, exist_ok=True)
         if cfg.resume and not (run_dir / "config.yaml").exists():
             raise RunDirError(f"resume=true, but {run_dir} holds no run (no config.yaml): check hydra.run.dir, "
-                                    "or leave resume out to start a new run there")
+                              "or leave resume out to start a new run there")
+        if cfg.resume:
+            _check_resumed_config(cfg, run_dir)
         check_writable(run_dir, *(run_dir / name for name in ("position", "torque") if (run_dir / name).is_dir()))
         lock = _lock_run_dir(run_dir)
     wandb_run = _start_wandb(cfg, run_dir) if dist.is_main and cfg.train.logger == "wandb" else None
@@ -445,6 +447,34 @@ def run(cfg: Config, run_dir: Path) -> dict:
             wandb.tensorboard.unpatch()
         if dist.is_main:
             lock.close()  # releases the flock
+
+
+def _flat(tree, prefix: str = "") -> dict:
+    """A nested mapping as ``{"a.b.c": leaf}``."""
+    if not isinstance(tree, dict):
+        return {prefix: tree}
+    out = {}
+    for key, value in tree.items():
+        out.update(_flat(value, f"{prefix}.{key}" if prefix else str(key)))
+    return out
+
+
+def _check_resumed_config(cfg: Config, run_dir: Path) -> None:
+    """Refuse to resume another robot's run; name the settings that differ from the run's ``config.yaml``."""
+    import yaml
+    from omegaconf import OmegaConf
+
+    before = _flat(yaml.safe_load((run_dir / "config.yaml").read_text()) or {})
+    now = _flat(OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True))
+    if before.get("env.robot", cfg.env.robot) != cfg.env.robot:
+        raise RunDirError(f"resume=true, but {run_dir} holds a run of robot {before['env.robot']!r}, not "
+                          f"{cfg.env.robot!r}: resume it with robot={before['env.robot']}, or choose another "
+                          "hydra.run.dir")
+    changed = [f"{key} {before.get(key)!r} -> {now.get(key)!r}" for key in sorted(set(before) | set(now))
+               if key != "resume" and before.get(key) != now.get(key)]
+    if changed:
+        print(f"resume=true: {len(changed)} setting(s) differ from {run_dir / 'config.yaml'}: {'; '.join(changed)}",
+              flush=True)
 
 
 def _start_wandb(cfg: Config, run_dir: Path):
@@ -660,7 +690,7 @@ def _lock_run_dir(run_dir: Path):
         owner = handle.read().strip() or "another process"
         handle.close()
         raise RunDirError(f"{run_dir} is in use by another run ({owner}); wait for it or choose another "
-                           "hydra.run.dir") from None
+                          "hydra.run.dir") from None
     handle.seek(0)
     handle.truncate()
     handle.write(f"pid {os.getpid()}\n")

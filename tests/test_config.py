@@ -238,3 +238,20 @@ def test_a_device_is_checked_against_the_machine():
     assert cli.device("") == "" and cli.device("cpu") == "cpu"
     with pytest.raises(argparse.ArgumentTypeError, match="device 'gpu': expected cpu, cuda or cuda:N"):
         cli.device("gpu")
+
+
+def test_resume_refuses_another_robot_and_names_changed_settings(tmp_path, capsys):
+    from omegaconf import OmegaConf
+
+    from decap_diff.train import RunDirError, _check_resumed_config
+
+    started = _composed("robot=go1", "sim.world_count=2")
+    (tmp_path / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.structured(started), resolve=True))
+    _check_resumed_config(_composed("robot=go1", "sim.world_count=2", "resume=true"), tmp_path)
+    assert capsys.readouterr().out == ""  # the same settings: nothing to say
+    _check_resumed_config(_composed("robot=go1", "sim.world_count=4", "train.iterations=1500", "resume=true"),
+                          tmp_path)
+    out = capsys.readouterr().out
+    assert "2 setting(s) differ" in out and "sim.world_count 2 -> 4" in out and "; train.iterations " in out
+    with pytest.raises(RunDirError, match="holds a run of robot 'go1', not 'cassie_decap': resume it with robot=go1"):
+        _check_resumed_config(_composed("robot=cassie_decap", "resume=true"), tmp_path)
