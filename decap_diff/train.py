@@ -38,13 +38,14 @@ from decap_diff.distributed import SINGLE, DistInfo
 
 log = logging.getLogger("decap_diff.train")
 
-
-class RunDirError(RuntimeError):
-    """The run directory cannot take this run: nothing to resume there, or another run holds it."""
-
 REPO = Path(__file__).resolve().parents[1]
 CPU_WORLDS, CPU_ITERATIONS, CPU_COLLECT_STEPS, CPU_SAVE_INTERVAL = 16, 50, 150, 10
 GPU_WORLDS, GPU_ITERATIONS, GPU_SAVE_INTERVAL = 4096, 1000, 50
+
+
+class RunDirError(RuntimeError):
+    """The run directory cannot take this run: nothing to resume there, another robot's run, or another run holds
+    it."""
 
 
 @dataclass

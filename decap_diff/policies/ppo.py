@@ -169,7 +169,8 @@ def load_checkpoint(path: Path, spec=None) -> dict:
                                   f"{spec.name!r}")
         elif state.get("spec_digest") != spec_digest(spec):
             raise CheckpointError(f"{path}: robot {spec.name!r} of the checkpoint had other figures (spec digest "
-                             f"{state.get('spec_digest')}, now {spec_digest(spec)}): the robot model changed since")
+                                  f"{state.get('spec_digest')}, now {spec_digest(spec)}): the robot model changed "
+                                  "since")
     return state
 
 
