@@ -118,6 +118,34 @@ def test_one_controller_policy_and_command_run_through_both_backends_in_the_same
     assert results["newton"][0].metrics == results["newton"][1].metrics  # two worlds, one seed-free command
 
 
+def test_a_simulator_that_raises_ends_the_rollout_as_diverged_and_keeps_its_samples(caplog):
+    """Drake's solver can throw on a blown-up state: the rollout ends there as a fall (``diverged``) with the samples
+    before it, instead of the exception ending the whole sweep."""
+    import logging
+
+    from decap_diff.commands import constant_schedule
+
+    policy = from_bundle(_bundle(), "zero.pt")
+    controller = Controller(policy, "position")
+    _, drake = _both(policy, controller, 1.0)
+    advance, calls = drake.advance, []
+
+    def failing() -> None:
+        calls.append(1)
+        if len(calls) == 11:
+            raise RuntimeError("SAP solver failed to converge")
+        advance()
+
+    drake.advance = failing
+    with caplog.at_level(logging.WARNING, logger="decap_diff.deploy.loop"):
+        (world,) = run_rollouts(drake, controller, [constant_schedule(1.0, (0.3, 0.0, 0.0))], 1.0, max_tilt=1.0,
+                                min_height=0.057)
+    m = world.metrics
+    assert m["fell"] and m["fall_reason"] == "diverged" and m["outcome"] == "fell"
+    assert m["samples"] == 10 and m["fall_time"] == pytest.approx(10 * policy.control_dt)
+    assert "SAP solver failed to converge" in caplog.text
+
+
 def test_a_controller_answers_numpy_and_torch_batches_alike():
     """One step of the assisted controller on 3 worlds: NumPy float64 and torch float32 give the same τ_ff and q*
     (to float32 rounding), shape (3, 12), the kind of the terms; the torque controller holds the default pose."""

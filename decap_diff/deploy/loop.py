@@ -7,7 +7,9 @@ limits, standing at the spawn); :func:`run_rollouts` then runs, once per control
 2. the observation terms of the simulator (:meth:`Simulator.observe`) plus the command, through the controller
    (:class:`~decap_diff.deploy.controllers.Controller`), to a joint command; a world whose command is not finite
    ends with ``policy_nonfinite`` at ``t`` (its networks, not the physics, failed);
-3. :meth:`Simulator.apply` and :meth:`Simulator.advance` (one control period of physics);
+3. :meth:`Simulator.apply` and :meth:`Simulator.advance` (one control period of physics); a simulator that raises
+   there (Drake's SAP solver that fails to converge on a blown-up state) ends every world still running as
+   ``diverged`` at ``t``, logged with its message, so that a sweep keeps its other rollouts;
 4. one sample per world (:meth:`Simulator.measure`, :meth:`Simulator.contacts`) into
    :class:`decap_diff.metrics.RolloutSamples`, and the fall test of :func:`decap_diff.metrics.fall_reason`: a
    world's rollout ends at its first fall (worlds are never reset), the loop when every world has ended.
@@ -19,6 +21,7 @@ figures; :class:`RolloutRecord` is the one record format of the reports (Newton'
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
@@ -29,6 +32,8 @@ from decap_diff.commands import CommandSegment, command_at
 from decap_diff.deploy.controllers import Controller, JointCommand
 from decap_diff.metrics import RolloutSamples, fall_reason, rollout_metrics
 from decap_diff.robots.spec import RobotSpec, nominal_base_height
+
+log = logging.getLogger(__name__)
 
 Array = Any
 """A NumPy array or a torch tensor."""
@@ -205,7 +210,13 @@ def run_rollouts(sim: Simulator, controller: Controller, schedules: Sequence[Seq
         if not finite.all():  # the ended worlds' physics is not looked at again; keep it finite for the others
             joint = JointCommand(_nan_to_zero(joint.feedforward), _nan_to_zero(joint.target))
         sim.apply(joint)
-        sim.advance()
+        try:
+            sim.advance()
+        except RuntimeError as err:
+            log.warning("the simulator failed at t = %.3f s (%s); every running world ends there as diverged", t, err)
+            for w in np.flatnonzero(alive):
+                alive[w], reasons[w], fall_times[w], end[w] = False, "diverged", t, k
+            break
 
         m, c = sim.measure(), sim.contacts()
         for key, value in (("time", np.full(worlds, m.time)), ("rpy", m.rpy), ("lin_vel", m.lin_vel),
