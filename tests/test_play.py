@@ -317,14 +317,25 @@ def test_verify_imports_no_warp():
     subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, timeout=120)
 
 
-def test_sim2sim_writes_its_files(tiny_path, tmp_path):
+def test_sim2sim_writes_its_files(tiny_path, tmp_path, monkeypatch, capsys):
+    import verify.sim2sim
     from verify.sim2sim import main
 
     out = tmp_path / "s2s"
-    assert main([str(tiny_path), "--seeds", "1", "--duration", "1", "--out", str(out), "--device", "cpu",
-                 "--jobs", "1", "-q"]) == 0
+    argv = [str(tiny_path), "--seeds", "1", "--duration", "1", "--out", str(out), "--device", "cpu", "--jobs", "1",
+            "-q"]
+    assert main(argv) == 0
     for name in ("sim2sim.json", "sim2sim.md", "sim2sim.png", "newton.json", "newton.log"):
         assert (out / name).stat().st_size > 0, name
+    assert not list(out.glob("*.new"))
+    # a later run whose Newton side fails leaves the last report's files as they were
+    kept = {name: (out / name).read_bytes() for name in ("newton.json", "newton.log", "sim2sim.json")}
+    monkeypatch.setattr(verify.sim2sim, "newton_command",
+                        lambda *args: [sys.executable, "-c", "print('no physics today'); raise SystemExit(3)"])
+    assert main(argv) == 1
+    assert "the last report in" in capsys.readouterr().err
+    assert {name: (out / name).read_bytes() for name in kept} == kept
+    assert "no physics today" in (out / "newton.log.new").read_text()
     report = json.loads((out / "sim2sim.json").read_text())
     assert report["commands_match"] is True
     rows = {row["controller"]: row for row in report["comparison"]}

@@ -15,7 +15,8 @@ Both run at once (the Newton subprocess beside the Drake sweep). Writes into ``-
   comparison (each aggregate side by side with the gap Newton − Drake, and per-seed fall agreement);
 - ``sim2sim.md``: the comparison tables;
 - ``sim2sim.png``: per-rollout distributions (survival time, tracking errors, torque) side by side;
-- ``newton.json`` and ``newton.log``: the player's own report and output.
+- ``newton.json`` and ``newton.log``: the player's own report and output (a failed Newton run leaves its output
+  in ``newton.log.new`` and the last report's files as they were).
 
 Bad input (a corrupt bundle or sidecar, an unknown controller, a policy the Newton env cannot run) stops with
 ``error: ...`` and exit code 2; a failed Newton run exits with 1.
@@ -308,16 +309,18 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out) if args.out else Path(args.policy).resolve().parent / "sim2sim"
     out.mkdir(parents=True, exist_ok=True)
     newton_json, newton_log = out / "newton.json", out / "newton.log"
-    newton_json.unlink(missing_ok=True)
+    # this run's Newton files go beside the last report's and replace them only once the run succeeded
+    new_json, new_log = out / "newton.json.new", out / "newton.log.new"
+    new_json.unlink(missing_ok=True)
     command = newton_command(str(Path(args.policy).resolve()), names, args.seeds, args.duration, command_range,
-                             args.max_tilt, min_height, newton_json, args.device,
+                             args.max_tilt, min_height, new_json, args.device,
                              None if args.sidecar is None else str(Path(args.sidecar).resolve()),
                              args.trust_torchscript, args.commands.text)
     log.info("%s: %s x %d seeds x %.1f s on flat ground, Drake and Newton side by side", policy.source,
              ",".join(names), args.seeds, args.duration)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
     wall = time.perf_counter()
-    with newton_log.open("w") as log_file:
+    with new_log.open("w") as log_file:
         newton = subprocess.Popen(command, cwd=ROOT, env=env, stdout=log_file, stderr=subprocess.STDOUT)
         try:
             jobs = args.jobs or max(1, len(os.sched_getaffinity(0)) - 1)
@@ -330,10 +333,13 @@ def main(argv: list[str] | None = None) -> int:
             newton.kill()
             raise
     newton_wall = time.perf_counter() - wall
-    if returncode != 0 or not newton_json.is_file():
-        tail = "\n".join(newton_log.read_text().splitlines()[-20:])
-        print(f"error: the Newton run failed (exit {returncode}): {' '.join(command)}\n{tail}", file=sys.stderr)
+    if returncode != 0 or not new_json.is_file():
+        tail = "\n".join(new_log.read_text().splitlines()[-20:])
+        print(f"error: the Newton run failed (exit {returncode}; its output: {new_log}; the last report in {out} is "
+              f"kept): {' '.join(command)}\n{tail}", file=sys.stderr)
         return 2 if returncode == 2 else 1
+    os.replace(new_json, newton_json)
+    os.replace(new_log, newton_log)
     played = json.loads(newton_json.read_text())
 
     drake_records = [r.to_dict() for r in drake_results]
