@@ -31,8 +31,9 @@ def non_negative_int(text: str) -> int:
 
 def device(text: str) -> str:
     """An argparse type: a simulation device this machine has (``cpu``, ``cuda``, ``cuda:N``; empty: CUDA when
-    present), kept as given. Checking a CUDA device starts Warp, without its banner."""
-    if not text:
+    present), kept as given. Checking a CUDA device starts Warp, without its banner; ``cpu`` and empty need no
+    check (and no Warp: ``verify/`` keeps it out of its own process)."""
+    if text in ("", "cpu"):
         return text
     import warp as wp
 

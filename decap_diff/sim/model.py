@@ -70,12 +70,12 @@ def resolve_device(device: str) -> str:
     Raises:
         DeviceError: ``device`` is neither ``cpu``, ``cuda`` nor ``cuda:N``, or names a GPU this machine lacks.
     """
+    if device == "cpu":
+        return device
     import warp as wp
 
     if not device:
         return "cuda:0" if wp.is_cuda_available() else "cpu"
-    if device == "cpu":
-        return device
     kind, _, index = device.partition(":")
     if kind != "cuda" or (index and not index.isdigit()):
         raise DeviceError(f"device {device!r}: expected cpu, cuda or cuda:N (or empty: CUDA when present)")
