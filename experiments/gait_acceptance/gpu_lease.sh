@@ -1,20 +1,21 @@
 #!/usr/bin/env bash
 # One GPU lease's work, meant to run in the background (`setsid nohup bash ... &`) so that it outlives the call that
 # starts it and the 10-minute limit of a call. In order, each step skipped once done:
-#   1. the rollout-graph check on the GPU: tests/test_rollout.py's graph == eager test, then
+#   1. `python -m decap_diff.train robot=go1` at its defaults (ROOT/main), the gait issue's acceptance run, with
+#      train.rollout=graph if an earlier lease's rollout-graph test passed in ROOT, else eager;
+#   2. the rollout-graph check on the GPU: tests/test_rollout.py's graph == eager test, then
 #      `bench train --rollout eager,graph` (ROOT/rollout_test.log, ROOT/bench_rollout.json); the same for the
 #      differentiable rollout's graphs: tests/test_diff.py's replay test and `bench learnable`
 #      (ROOT/learnable_test.log, ROOT/bench_learnable.json); and `bench env` (ROOT/bench_env.json);
-#   2. `python -m decap_diff.train robot=go1` at its defaults (ROOT/main) with train.rollout=graph if that test
-#      passed, else eager; then a prior=learnable torque stage from the same position policy (ROOT/learnable, with
-#      the differentiable rollout's graphs if their test passed) and the speed issue's stage table (ROOT/stages.json);
-#   3. the rest of the gait acceptance run (run.sh: prior=none and the authors' CSV), the packing benchmark
+#   3. a prior=learnable torque stage from the main run's position policy (ROOT/learnable, with the differentiable
+#      rollout's graphs if their test passed) and the speed issue's stage table (ROOT/stages.json);
+#   4. the rest of the gait acceptance run (run.sh: prior=none and the authors' CSV), the packing benchmark
 #      (ROOT/packed.json) and the stage table again with it.
-# Scarce GPU time goes to what the open issues need first: the graph checks, one default run, the learnable stage.
-# With FROM=DIR (a committed run's position_checkpoint.pt and imitation.npz), step 2 is instead an exponential and a
-# learnable torque stage from that position policy (ROOT/exponential, ROOT/learnable) and ROOT/diff.json
-# (benchmarks/diff_stages.py), and the lease ends there;
-# with CHECKS_ONLY=1 it ends after step 1.
+# Scarce GPU time goes to what the open issues need first: the default run (the gait), the graph checks (speed), the
+# learnable stage. With FROM=DIR (a committed run's position_checkpoint.pt and imitation.npz) step 1 is skipped and
+# step 3 is instead an exponential and a learnable torque stage from that position policy (ROOT/exponential,
+# ROOT/learnable) and ROOT/diff.json (benchmarks/diff_stages.py), and the lease ends there;
+# with CHECKS_ONLY=1 it is step 2 alone.
 # Everything appends to ROOT/lease.log; poll it from later calls (`tail ROOT/lease.log`) and copy ROOT back each
 # time, since a machine can be taken back at any moment (then carry ROOT to the next machine and start this again).
 #
@@ -54,6 +55,15 @@ gpu_check() {
   timeout 240 python -m decap_diff.bench "$@" --json "$root/bench_${name}.json" >"$root/bench_${name}.log" 2>&1
   echo "lease: bench $* rc=$? $(date -u +%T)"
 }
+main=$root/main
+if [ -z "${FROM:-}${CHECKS_ONLY:-}" ] && ! finished "$main"; then
+  mode=eager
+  [ -f "$root/rollout_ok" ] && mode=graph
+  echo "lease: the default run, train.rollout=$mode"
+  run python -m decap_diff.train robot=go1 train.rollout=$mode "${tiny[@]}" "$(resume "$main")" \
+    hydra.run.dir="$main" || { echo "lease: default run stopped"; exit 1; }
+  echo "lease: default run done $(date -u +%T)"
+fi
 gpu_check rollout tests/test_rollout.py graph_rollout_matches_eager train $(bench_size 4096 20) --rollout eager,graph
 gpu_check learnable tests/test_diff.py graph_replay_equals_eager learnable $(bench_size 4096 10)
 # the env step against raw physics (the benchmarks README's open re-measurement after d4434ab)
@@ -87,9 +97,6 @@ if [ -n "${FROM:-}" ]; then
   echo "lease: done (short) $(date -u +%FT%TZ)"
   exit 0
 fi
-main=$root/main
-finished "$main" || run python -m decap_diff.train robot=go1 train.rollout=$mode "${tiny[@]}" "$(resume "$main")" \
-  hydra.run.dir="$main" || { echo "lease: default run stopped"; exit 1; }
 torque_stage "$root/learnable" learnable "$main/position/checkpoint.pt" "$main/imitation.npz"
 diff_record "$main"
 stage_table() { python benchmarks/stages.py --main "$main" --learnable "$root/learnable" "$@" --json "$root/stages.json"; }
