@@ -55,10 +55,11 @@ gpu_check() {
   timeout 240 python -m decap_diff.bench "$@" --json "$root/bench_${name}.json" >"$root/bench_${name}.log" 2>&1
   echo "lease: bench $* rc=$? $(date -u +%T)"
 }
+# the training rollout: CUDA graphs once this ROOT's rollout-graph test passed, else eager
+rollout_mode() { [ -f "$root/rollout_ok" ] && echo graph || echo eager; }
 main=$root/main
 if [ -z "${FROM:-}${CHECKS_ONLY:-}" ] && ! finished "$main"; then
-  mode=eager
-  [ -f "$root/rollout_ok" ] && mode=graph
+  mode=$(rollout_mode)
   echo "lease: the default run, train.rollout=$mode"
   run python -m decap_diff.train robot=go1 train.rollout=$mode "${tiny[@]}" "$(resume "$main")" \
     hydra.run.dir="$main" || { echo "lease: default run stopped"; exit 1; }
@@ -70,8 +71,7 @@ gpu_check learnable tests/test_diff.py graph_replay_equals_eager learnable $(ben
 [ -f "$root/bench_env.json" ] || { timeout 180 python -m decap_diff.bench env $(bench_size 4096 200) \
   --json "$root/bench_env.json" >"$root/bench_env.log" 2>&1; echo "lease: bench env rc=$? $(date -u +%T)"; }
 [ -n "${CHECKS_ONLY:-}" ] && { echo "lease: done (checks only) $(date -u +%FT%TZ)"; exit 0; }
-mode=eager
-[ -f "$root/rollout_ok" ] && mode=graph
+mode=$(rollout_mode)
 learnable_graph=false
 [ -f "$root/learnable_ok" ] && learnable_graph=true
 echo "lease: train.rollout=$mode, train.learnable.graph=$learnable_graph"
