@@ -8,9 +8,9 @@ overlays the torque stages: mean episode reward, imitation joint-angle reward, j
 
 from __future__ import annotations
 
+import argparse
 import csv
 import glob
-import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -33,10 +33,19 @@ def read_scalars(run_dir: Path) -> dict[str, dict[int, dict[str, float]]]:
     return out
 
 
-def main(argv: list[str]) -> int:
-    out_dir = Path(argv[0])
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("out_dir", type=Path, help="where the CSVs and torque_stage.png go")
+    parser.add_argument("runs", nargs="+", metavar="LABEL=RUN_DIR", help="a run directory (its tb/) and its label")
+    args = parser.parse_args(argv)
+    runs = {}
+    for arg in args.runs:
+        label, sep, run_dir = arg.partition("=")
+        if not sep or not label or not (Path(run_dir) / "tb").is_dir():
+            parser.error(f"{arg!r}: expected LABEL=RUN_DIR with a tb/ folder in RUN_DIR")
+        runs[label] = run_dir
+    out_dir = args.out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
-    runs = dict(arg.split("=", 1) for arg in argv[1:])
     curves = {}
     for label, run_dir in runs.items():
         for stage, rows in read_scalars(Path(run_dir)).items():
@@ -79,4 +88,4 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main(sys.argv[1:]))
+    raise SystemExit(main())

@@ -391,8 +391,8 @@ def test_graph_replay_equals_eager_calls(spec):
                                                 wrt=("weight", "kp", "tau_policy", "joint_q"))
             out.append(("loss_and_grad", rollout.last_replayed, loss, grads))
         for weight in (0.0, 0.1, 0.3):
-            out.append(("loss", rollout.last_replayed,
-                        rollout.loss(joint_q, joint_qd, q_ref, None, weight, policy=policy), {}))
+            loss = rollout.loss(joint_q, joint_qd, q_ref, None, weight, policy=policy)  # then read last_replayed
+            out.append(("loss", rollout.last_replayed, loss, {}))
         for mass_scale in (1.0, 1.1, 0.9):
             loss, grads = rollout.rollout({"joint_q": joint_q, "joint_qd": joint_qd, "q_ref": q_ref, "weight": 0.4,
                                            "body_mass": masses * mass_scale}, wrt=("weight", "body_mass"))

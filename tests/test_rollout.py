@@ -362,3 +362,25 @@ def test_bench_times_both_rollouts_in_one_run(tmp_path):
     assert result["rollout"] == "eager" and result["ratio"] == result["rollouts"]["eager"]["ratio"]
     with pytest.raises(SystemExit):
         bench.main(["train", "--rollout", "eager,cuda"])
+
+
+@pytest.mark.parametrize("sample_shape", [(), (3,)])
+def test_capturable_sampling_draws_what_normal_sample_draws(sample_shape):
+    """The act capture's sampler (no host-side ``std >= 0`` check) gives ``Normal.sample``'s numbers from the same
+    generator state, leaves the generator where ``Normal.sample`` leaves it, and is undone after the block."""
+    from torch.distributions import Normal
+
+    from decap_diff.policies.rollout import capturable_normal_sample, capturable_sampling
+
+    gen = torch.Generator().manual_seed(1)
+    loc, scale = torch.randn(64, 12, generator=gen), torch.rand(12, generator=gen) + 0.1  # rsl-rl-lib's shapes
+    torch.manual_seed(3)
+    expected, expected_next = Normal(loc, scale).sample(sample_shape), torch.rand(5)
+    torch.manual_seed(3)
+    with capturable_sampling():
+        got = Normal(loc, scale).sample(sample_shape)
+    assert got.shape == (*sample_shape, 64, 12)
+    assert torch.equal(got, expected)
+    assert torch.equal(torch.rand(5), expected_next)
+    assert Normal.sample is not capturable_normal_sample
+    assert not torch.equal(got[..., 0, :], got[..., 1, :])  # a real draw, not the mean
