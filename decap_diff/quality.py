@@ -32,7 +32,8 @@ CARD_RESET_JOINT_SCALE = (0.95, 1.05)
 """Spawn joint angles of the card's worlds: the default pose times U(0.95, 1.05), so that the worlds differ."""
 CARD_RESET_BASE_VEL = 0.1
 """Spawn base velocities of the card's worlds: U(−0.1, 0.1) per axis [m/s, rad/s]."""
-CARD_KEYS = ("base_height_m", "foot_clearance_m", "duty_factor", "vx_mps", "cmd_vx_mps", "falls_per_world")
+CARD_KEYS = ("base_height_m", "foot_clearance_m", "lowest_foot_clearance_m", "duty_factor", "vx_mps", "cmd_vx_mps",
+             "falls_per_world")
 """The figures of a quality card (:func:`quality_card`), in print order."""
 _GAIT_KEYS = ("duty_factor", "stance_s", "swing_s", "clearance_m", "touchdowns_per_s")
 
@@ -201,6 +202,20 @@ def _nanmean(values: list[float]) -> float:
     return float(np.mean(finite)) if finite else float("nan")
 
 
+def lowest_foot_clearance(rows: list[dict[str, Any]], feet) -> float | None:
+    """The clearance of the foot that lifts least, from :func:`figures` rows of the worlds that stood through.
+
+    Per foot the mean of its worlds' ``clearance_m``; a foot that completed no swing in any world counts 0 (it did
+    not step). The lowest over ``feet`` [m]; ``None`` without gait figures. A mean over the feet hides a foot that
+    drags: 0.050 m over four feet of which one lifts 5 mm (a Go1 torque policy, 2026-12-24).
+    """
+    rows = [r for r in rows if "feet" in r]
+    if not rows:
+        return None
+    per_foot = [_nanmean([r["feet"][foot]["clearance_m"] for r in rows]) for foot in feet]
+    return float(min(v if math.isfinite(v) else 0.0 for v in per_foot))
+
+
 def default_card_worlds(device: str) -> int:
     """Worlds of a quality card: 16 on CUDA, 2 on a CPU (``device`` empty: CUDA when present)."""
     from decap_diff.sim.model import resolve_device
@@ -231,10 +246,11 @@ def quality_card(bundle, controller: str, *, worlds: int | None = None, device: 
 
     Returns:
         ``base_height_m`` (mean base height [m]), ``foot_clearance_m`` (mean swing apex of the foot-sphere bottom
-        above the ground [m]), ``duty_factor`` (mean share of time a foot is in contact), ``vx_mps`` (mean base
-        forward velocity, base frame [m/s]), ``cmd_vx_mps`` (the command [m/s]), ``falls_per_world`` (share of the
-        worlds that fell, in [0, 1]), ``worlds``, ``settle_s`` and ``measure_s``. A gait figure is ``None`` when no
-        world stood through (or, for the clearance, no foot completed a swing).
+        above the ground [m]), ``lowest_foot_clearance_m`` (the same for the foot that lifts least:
+        :func:`lowest_foot_clearance`), ``duty_factor`` (mean share of time a foot is in contact), ``vx_mps`` (mean
+        base forward velocity, base frame [m/s]), ``cmd_vx_mps`` (the command [m/s]), ``falls_per_world`` (share of
+        the worlds that fell, in [0, 1]), ``worlds``, ``settle_s`` and ``measure_s``. A gait figure is ``None`` when
+        no world stood through (or, for the clearance, no foot completed a swing).
 
     Raises:
         decap_diff.play.PlayError: The bundle does not fit the Newton env or lacks the controller's networks.
@@ -265,6 +281,7 @@ def quality_card(bundle, controller: str, *, worlds: int | None = None, device: 
     card = {
         "base_height_m": mean("base_height_mean"),
         "foot_clearance_m": mean("clearance_m"),
+        "lowest_foot_clearance_m": lowest_foot_clearance(rows, spec.feet),
         "duty_factor": mean("duty_factor"),
         "vx_mps": mean("vx_mean"),
         "cmd_vx_mps": cmd_vx,
@@ -279,11 +296,14 @@ def quality_card(bundle, controller: str, *, worlds: int | None = None, device: 
 
 
 def format_card(card: dict[str, Any]) -> str:
-    """A quality card on one line: ``base 0.27 m, clearance 0.052 m, duty 0.61, vx 0.39/0.40 m/s, falls
-    0.00/world`` (``-`` for a figure that could not be measured)."""
+    """A quality card on one line: ``base 0.27 m, clearance 0.052 m (lowest foot 0.031 m), duty 0.61, vx 0.39/0.40
+    m/s, falls 0.00/world`` (``-`` for a figure that could not be measured; a card written before the lowest foot's
+    figure existed prints without it)."""
     def fmt(value: float | None, digits: int) -> str:
         return "-" if value is None else f"{value:.{digits}f}"
 
-    return (f"base {fmt(card['base_height_m'], 2)} m, clearance {fmt(card['foot_clearance_m'], 3)} m, "
+    lowest = (f" (lowest foot {fmt(card['lowest_foot_clearance_m'], 3)} m)" if "lowest_foot_clearance_m" in card
+              else "")
+    return (f"base {fmt(card['base_height_m'], 2)} m, clearance {fmt(card['foot_clearance_m'], 3)} m{lowest}, "
             f"duty {fmt(card['duty_factor'], 2)}, vx {fmt(card['vx_mps'], 2)}/{fmt(card['cmd_vx_mps'], 2)} m/s, "
             f"falls {fmt(card['falls_per_world'], 2)}/world")

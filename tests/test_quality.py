@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from test_play import _bundle, obs_layout  # noqa: F401  (the play tests' tiny bundle and the env's layout)
 
-from decap_diff.quality import CARD_KEYS, foot_figures, format_card, quality_card, runs_of
+from decap_diff.quality import CARD_KEYS, foot_figures, format_card, lowest_foot_clearance, quality_card, runs_of
 
 TRAINED_VX = 0.6
 """Largest |v_x| of the tiny bundle's training command range [m/s]."""
@@ -36,13 +36,32 @@ def test_gait_figures_by_hand():
     assert always["duty_factor"] == 1.0 and always["touchdowns_per_s"] == 0.0 and np.isnan(always["swing_s"])
 
 
+def test_lowest_foot_clearance_by_hand():
+    nan = float("nan")
+
+    def row(**clearance):
+        return {"feet": {foot: {"clearance_m": c} for foot, c in clearance.items()}}
+
+    feet = ("FL", "FR")
+    # FL: (0.06 + 0.04) / 2 = 0.05; FR: 0.01 (its second world completed no swing and is skipped) -> 0.01
+    rows = [row(FL=0.06, FR=0.01), row(FL=0.04, FR=nan), {"fell": True, "fall_time_s": 1.0}]
+    assert lowest_foot_clearance(rows, feet) == pytest.approx(0.01)
+    # a foot that completed no swing in any world did not step: 0
+    assert lowest_foot_clearance([row(FL=0.06, FR=nan)], feet) == 0.0
+    assert lowest_foot_clearance([{"fell": True, "fall_time_s": 0.5}], feet) is None
+
+
 def test_card_line():
-    card = {"base_height_m": 0.2712, "foot_clearance_m": 0.0518, "duty_factor": 0.614, "vx_mps": 0.389,
-            "cmd_vx_mps": 0.4, "falls_per_world": 0.0}
-    assert format_card(card) == "base 0.27 m, clearance 0.052 m, duty 0.61, vx 0.39/0.40 m/s, falls 0.00/world"
-    fallen = {**card, "base_height_m": None, "foot_clearance_m": None, "duty_factor": None, "vx_mps": None,
-              "falls_per_world": 1.0}
-    assert format_card(fallen) == "base - m, clearance - m, duty -, vx -/0.40 m/s, falls 1.00/world"
+    card = {"base_height_m": 0.2712, "foot_clearance_m": 0.0518, "lowest_foot_clearance_m": 0.0052,
+            "duty_factor": 0.614, "vx_mps": 0.389, "cmd_vx_mps": 0.4, "falls_per_world": 0.0}
+    assert format_card(card) == ("base 0.27 m, clearance 0.052 m (lowest foot 0.005 m), duty 0.61, "
+                                 "vx 0.39/0.40 m/s, falls 0.00/world")
+    fallen = {**card, "base_height_m": None, "foot_clearance_m": None, "lowest_foot_clearance_m": None,
+              "duty_factor": None, "vx_mps": None, "falls_per_world": 1.0}
+    assert format_card(fallen) == ("base - m, clearance - m (lowest foot - m), duty -, vx -/0.40 m/s, "
+                                   "falls 1.00/world")
+    older = {k: v for k, v in card.items() if k != "lowest_foot_clearance_m"}  # a summary.json of before the figure
+    assert format_card(older) == "base 0.27 m, clearance 0.052 m, duty 0.61, vx 0.39/0.40 m/s, falls 0.00/world"
 
 
 @pytest.fixture(scope="module")
@@ -64,9 +83,11 @@ def test_quality_card_of_a_tiny_bundle(trained_bundle, controller):
     gait = [card[k] for k in ("base_height_m", "duty_factor", "vx_mps")]
     if card["falls_per_world"] == 1.0:  # every world fell: nothing to measure
         assert gait == [None, None, None] and card["foot_clearance_m"] is None
+        assert card["lowest_foot_clearance_m"] is None
     else:
         assert all(v is not None and math.isfinite(v) for v in gait), card
         assert 0.0 <= card["duty_factor"] <= 1.0
+        assert card["lowest_foot_clearance_m"] >= 0.0
     if controller == "position":  # the PD near the default pose stands (measured: base 0.27 m, duty 1.0)
         assert card["falls_per_world"] == 0.0 and 0.2 < card["base_height_m"] < 0.35, card
 

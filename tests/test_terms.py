@@ -129,6 +129,14 @@ CASES = {
         {"foot_contact": [[0.0, 1.0], [0.0, 0.0]], "foot_height": [[0.03, 0.02], [0.08, 0.18]]},
         [0.0025, 0.01],
     ),
+    # Target 0.08, tanh(2‖v_xy‖). World 0: foot 0 drags at 0.02 m, moving (0.3, 0.4) (‖v_xy‖ 0.5, v_z ignored) while
+    # the sensor says contact -> 0.06² · tanh(1) = 0.0036 · 0.761594 = 0.00274174; foot 1 at rest -> 0. World 1: foot
+    # 0 at the target -> 0; foot 1 at 0.18 m moving (1, 0) -> 0.01 · tanh(2) = 0.01 · 0.964028 = 0.00964028.
+    "feet_clearance_l2": (
+        {"foot_contact": [[1.0, 1.0], [0.0, 0.0]], "foot_height": [[0.02, 0.02], [0.08, 0.18]],
+         "foot_vel_w": [[[0.3, 0.4, 5.0], [0.0, 0.0, 0.0]], [[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]]},
+        [0.0036 * math.tanh(1.0), 0.01 * math.tanh(2.0)],
+    ),
     # Soft limits ±1: q (1.2, -1.5, 0.3) -> 0.2 + 0.5 + 0 = 0.7; inside -> 0.
     "joint_pos_limits_l1": ({"joint_pos": [[1.2, -1.5, 0.3], [0.9, -0.9, 0.0]]}, [0.7, 0.0]),
     # World 0 is told to stand (zero command): |0.1| + |-0.2| + |0| = 0.3. World 1 is told to move (ω 0.5):

@@ -214,6 +214,23 @@ def feet_swing_height_l2(f: Frame) -> Tensor:
     return torch.sum((1.0 - f.foot_contact) * (f.foot_height - f.shaping.swing_height) ** 2, dim=1)
 
 
+FOOT_SPEED_GAIN = 2.0
+"""Gain inside ``tanh`` of :func:`feet_clearance_l2` [s/m]: the foot-speed factor is 0.76 at 0.5 m/s, 0.96 at 1 m/s."""
+
+
+def feet_clearance_l2(f: Frame) -> Tensor:
+    """Σ over feet of (foot-centre height − swing target)² · tanh(2‖v_foot,xy‖) (penalty), contact or not.
+
+    After Isaac Lab's Spot ``foot_clearance_reward`` (squared height error times tanh of the foot's horizontal
+    speed), as a penalty. A foot that moves over the ground below the swing height pays whether the contact sensor
+    calls it a swing or not, so a foot that drags (it slides forward in "contact" and lifts a few millimetres) is
+    penalised where :func:`feet_swing_height_l2` (swing feet only) and :func:`feet_air_time` (touch-downs only) are
+    silent; a foot at rest in stance costs nothing.
+    """
+    speed = torch.linalg.vector_norm(f.foot_vel_w[:, :, :2], dim=2)
+    return torch.sum((f.foot_height - f.shaping.swing_height) ** 2 * torch.tanh(FOOT_SPEED_GAIN * speed), dim=1)
+
+
 def joint_pos_limits_l1(f: Frame) -> Tensor:
     """Σ of how far joints are past their soft limits [rad] (penalty; legged_gym's ``dof_pos_limits``)."""
     below = torch.clamp(f.shaping.joint_soft_lower - f.joint_pos, min=0.0)
@@ -261,6 +278,7 @@ REWARD_TERMS: dict[str, Callable[[Frame], Tensor]] = {
         base_height_l2,
         feet_air_time,
         feet_swing_height_l2,
+        feet_clearance_l2,
         joint_pos_limits_l1,
         stand_still_l1,
         feet_half_contact,
@@ -271,7 +289,8 @@ REWARD_TERMS: dict[str, Callable[[Frame], Tensor]] = {
 IMITATION_TERMS = tuple(n for n in REWARD_TERMS if n.startswith("imitation_"))
 IMITATION_EXP_TERMS = tuple(n for n in IMITATION_TERMS if n.endswith("_exp"))
 """The three exponential imitation terms: what the paper's reward-scale study (``EnvCfg.imitation_scale``) scales."""
-SHAPING_TERMS = ("base_height_l2", "feet_air_time", "feet_swing_height_l2", "joint_pos_limits_l1", "stand_still_l1")
+SHAPING_TERMS = ("base_height_l2", "feet_air_time", "feet_swing_height_l2", "feet_clearance_l2", "joint_pos_limits_l1",
+                 "stand_still_l1")
 """Terms that read :attr:`Frame.shaping` (the env fills it)."""
 
 

@@ -7,5 +7,7 @@ env:
     base_height_l2: -30.0        # toward the spec's nominal base height (Go1 0.28 m); the authors' height weight
     feet_air_time: 1.0           # legged_gym: (air time - 0.5 s) per touch-down while commanded to move
     feet_swing_height_l2: -20.0  # unitree_rl_gym feet_swing_height: swing feet toward env.shaping.swing_height
+    feet_clearance_l2: 0.0       # after Isaac Lab's Spot foot clearance: a moving foot below the swing height pays,
+                                 # contact or not (against a dragging foot); off until a GPU A/B weighs it
     joint_pos_limits_l1: -10.0   # legged_gym dof_pos_limits, soft limits at 0.9 of the range
     stand_still_l1: -0.5         # own choice: hold the default pose inside the command dead band
