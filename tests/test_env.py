@@ -387,7 +387,9 @@ def shaped_env():
 def test_shaping_terms_join_the_position_stage_and_imitation_scale_spares_the_height_penalty(shaped_env):
     dt = 0.02
     cfg = EnvCfg()
-    expected = {n: w * dt for n, w in {**cfg.rewards, **_shaped_position_rewards()}.items()}
+    # a term listed at weight 0 (as feet_clearance_l2 is until weighed) is not computed
+    expected = {n: w * dt for n, w in {**cfg.rewards, **_shaped_position_rewards()}.items() if w != 0.0}
+    assert {n for n, w in _shaped_position_rewards().items() if w == 0.0}.isdisjoint(shaped_env.reward_weights)
     # x5 on the three exponential imitation terms (the paper's scale study); the height penalty keeps -30
     expected.update({n: w * dt * (1.0 if n == "imitation_base_height_l2" else 5.0)
                      for n, w in cfg.imitation_rewards.items()})
