@@ -18,13 +18,14 @@ count one step of every world (``world_count`` policy steps per env step).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
 from dataclasses import replace
 
 from decap_diff.conf.schema import PPO_UPDATES, ROLLOUTS
-from decap_diff.deploy.cli import positive
+from decap_diff.deploy.cli import non_negative_int, positive
 
 
 def _rollouts(text: str) -> list[str]:
@@ -212,14 +213,51 @@ def update_comparison(env, repeats: int) -> dict:
     return out
 
 
-def learnable_comparison(env, updates: int) -> dict:
+GPU_ACTIVITY_TOP = 12
+"""Warp activities (kernels, graph launches, copies) listed by GPU time in :func:`gpu_activity`."""
+
+
+def gpu_activity(device, run) -> dict | None:
+    """GPU time of the Warp activities of ``run()``, from Warp's CUDA activity timing; ``None`` on a CPU.
+
+    Returns ``wall_s`` (of ``run`` under timing, which adds events around every activity), ``gpu_s`` (their
+    summed GPU time), ``activities`` (count) and ``top``: the :data:`GPU_ACTIVITY_TOP` names with the most GPU
+    time, each with ``calls`` and ``s``. Where ``gpu_s`` is close to the wall time the GPU's work is what takes
+    the time; where it is far below, the host (launches, Python, torch between them) does.
+    """
+    import warp as wp
+
+    if not wp.get_device(device).is_cuda:
+        return None
+    wp.timing_begin(cuda_filter=wp.TIMING_ALL)
+    start = time.perf_counter()
+    try:
+        run()
+    finally:
+        results = wp.timing_end()
+    wall = time.perf_counter() - start
+    by_name: dict[str, list] = {}
+    for r in results:
+        calls_ms = by_name.setdefault(r.name, [0, 0.0])
+        calls_ms[0] += 1
+        calls_ms[1] += r.elapsed
+    top = sorted(by_name.items(), key=lambda item: -item[1][1])[:GPU_ACTIVITY_TOP]
+    return {"wall_s": wall, "gpu_s": sum(r.elapsed for r in results) / 1000.0, "activities": len(results),
+            "top": [{"name": name, "calls": calls, "s": ms / 1000.0} for name, (calls, ms) in top]}
+
+
+def learnable_comparison(env, updates: int, wide_worlds: int = 0) -> dict:
     """Seconds per learnable-schedule update (``decap_diff.learnable.ScheduleUpdater``: a taped closed-loop
     rollout and a prior-free one), eager and replayed from CUDA graphs, and how far their gradients end apart.
 
     Both paths sample the same worlds from the same env state with the same (untrained) actor and a fresh schedule
     each; ``first_update_s`` of the first path includes compiling the rollout's kernels, ``second_update_s`` of the
     graph path capturing its graphs, ``update_s`` is the mean of the later ones. ``max_rel_grad_diff`` is
-    the largest |graph - eager| / |eager| of dL/dw over the updates.
+    the largest |graph - eager| / |eager| of dL/dw over the updates. On CUDA one more update of each path runs
+    under Warp's activity timing (``gpu_activity``, :func:`gpu_activity`): whether the GPU's work or the host's
+    is what an update waits for, and which kernels. With ``wide_worlds``, ``wide`` times eager updates of that
+    many worlds (at most the env's) the same way: where one thread per world does serial work, more worlds cost
+    little more time and average more of the gradient's noise.
     """
     import numpy as np
 
@@ -247,7 +285,22 @@ def learnable_comparison(env, updates: int) -> dict:
         out[mode] = {"first_update_s": times[0], "second_update_s": times[1],
                      "update_s": sum(times[2:]) / max(len(times) - 2, 1),
                      "replayed": updater.rollout.last_replayed, "worlds": updater.cfg.worlds,
-                     "physics_steps": updater.rollout.cfg.steps}
+                     "physics_steps": updater.rollout.cfg.steps,
+                     "gpu_activity": gpu_activity(env.model.device,
+                                                  functools.partial(updater.update, actor, schedule))}
+    if wide_worlds > 0:
+        updater = ScheduleUpdater(env, LearnableUpdateCfg(worlds=min(wide_worlds, env.num_envs)), seed=0)
+        schedule = LearnableSchedule()
+        times = []
+        for _ in range(3):
+            _sync(env.model.device)
+            t = time.perf_counter()
+            updater.update(actor, schedule)
+            _sync(env.model.device)
+            times.append(time.perf_counter() - t)
+        timed = functools.partial(updater.update, actor, schedule)
+        out["wide"] = {"worlds": updater.cfg.worlds, "first_update_s": times[0], "update_s": sum(times[1:]) / 2,
+                       "gpu_activity": gpu_activity(env.model.device, timed)}
     eager, graph = np.array(grads["eager"]), np.array(grads["graph"])
     out["max_rel_grad_diff"] = float(np.max(np.abs(graph - eager) / np.maximum(np.abs(eager), 1e-30)))
     out["bit_identical"] = bool(np.array_equal(graph, eager))
@@ -275,6 +328,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="train: the rollout's policy step, or several comma-separated to time each in this run "
                              f"(e.g. eager,graph); each of {', '.join(ROLLOUTS)} (decap_diff.policies.rollout); "
                              "profile always steps eagerly")
+    parser.add_argument("--twin-worlds", type=non_negative_int, default=256,
+                        help="learnable: also time updates of this many differentiable worlds (at most --worlds; "
+                             "0 skips)")
     parser.add_argument("--json", default="", help="write the result here")
     parser.add_argument("--runs", type=positive(int), default=4, help="packed: runs side by side (4)")
     parser.add_argument("--root", default="runs/bench_packed", help="packed: folder of the timed runs")
@@ -335,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
         result["updates"] = update_comparison(env, max(2, args.steps))
         result["policy_steps_per_s"] = raw
     elif args.mode == "learnable":
-        result["learnable"] = learnable_comparison(env, max(3, args.steps))
+        result["learnable"] = learnable_comparison(env, max(3, args.steps), args.twin_worlds)
         result["policy_steps_per_s"] = raw
     else:
         env._reset_worlds(torch.ones(env.num_envs, dtype=torch.bool, device=env.torch_device))
