@@ -15,7 +15,10 @@
 # learnable stage. With FROM=DIR (a committed run's position_checkpoint.pt and imitation.npz) step 1 is skipped and
 # step 3 is instead an exponential and a learnable torque stage from that position policy (ROOT/exponential,
 # ROOT/learnable) and ROOT/diff.json (benchmarks/diff_stages.py), and the lease ends there;
-# with CHECKS_ONLY=1 it is step 2 alone.
+# with CHECKS_ONLY=1 it is step 2 alone. With AB="OVERRIDES" (training overrides, e.g.
+# AB="env.position_rewards.feet_clearance_l2=-50") step 1 is skipped and, after step 2, one run of the defaults with
+# those overrides (ROOT/ab: position, collection, torque stage, quality cards) ends the lease, an A/B against a
+# committed default run (experiments/results/go1_h100_default).
 # Everything appends to ROOT/lease.log; poll it from later calls (`tail ROOT/lease.log`) and copy ROOT back each
 # time, since a machine can be taken back at any moment (then carry ROOT to the next machine and start this again).
 #
@@ -58,7 +61,7 @@ gpu_check() {
 # the training rollout: CUDA graphs once this ROOT's rollout-graph test passed, else eager
 rollout_mode() { [ -f "$root/rollout_ok" ] && echo graph || echo eager; }
 main=$root/main
-if [ -z "${FROM:-}${CHECKS_ONLY:-}" ] && ! finished "$main"; then
+if [ -z "${FROM:-}${CHECKS_ONLY:-}${AB:-}" ] && ! finished "$main"; then
   mode=$(rollout_mode)
   echo "lease: the default run, train.rollout=$mode"
   run python -m decap_diff.train robot=go1 train.rollout=$mode "${tiny[@]}" "$(resume "$main")" \
@@ -72,6 +75,14 @@ gpu_check learnable tests/test_diff.py graph_replay_equals_eager learnable $(ben
   --json "$root/bench_env.json" >"$root/bench_env.log" 2>&1; echo "lease: bench env rc=$? $(date -u +%T)"; }
 [ -n "${CHECKS_ONLY:-}" ] && { echo "lease: done (checks only) $(date -u +%FT%TZ)"; exit 0; }
 mode=$(rollout_mode)
+if [ -n "${AB:-}" ]; then
+  read -r -a ab <<<"$AB"
+  echo "lease: the A/B run ($AB), train.rollout=$mode"
+  finished "$root/ab" || run python -m decap_diff.train robot=go1 "${ab[@]}" train.rollout=$mode "${tiny[@]}" \
+    "$(resume "$root/ab")" hydra.run.dir="$root/ab" || { echo "lease: A/B run stopped"; exit 1; }
+  echo "lease: done (A/B) $(date -u +%FT%TZ)"
+  exit 0
+fi
 learnable_graph=false
 [ -f "$root/learnable_ok" ] && learnable_graph=true
 echo "lease: train.rollout=$mode, train.learnable.graph=$learnable_graph"
