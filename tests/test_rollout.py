@@ -285,6 +285,49 @@ def test_device_phases_read_nothing_and_rebind_only_their_outputs(case):
         assert set(before) <= set(after)
 
 
+_TORCH_HOST_READS = ("aten::item", "aten::_local_scalar_dense", "aten::is_nonzero", "aten::nonzero",
+                     "aten::masked_select", "aten::unique", "aten::_unique2")
+"""Torch operators that read the device on the host, or size their output by the data: a capture fails on them."""
+
+
+def _torch_host_reads(run) -> dict[str, int]:
+    """The :data:`_TORCH_HOST_READS` operators that ``run()`` dispatches, nested ones included (torch profiler)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        run()
+    return {e.key: e.count for e in prof.key_averages() if e.key in _TORCH_HOST_READS}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_captured_phases_dispatch_no_host_reads_inside_torch(case):
+    """What the two graphs capture (the act under the capture's sampler, the action write; the env's finish) reaches
+    no torch operator that reads the device on the host. ``_no_host_reads`` sees Python's reads only; this sees
+    those inside torch's own operators, as ``torch.normal``'s ``std >= 0`` check, which failed the first capture on a
+    GPU (2026-12-24)."""
+    from decap_diff.policies.ppo import build_ppo
+    from decap_diff.policies.rollout import capturable_sampling
+
+    assert _torch_host_reads(lambda: torch.nonzero(torch.ones(3))) == {"aten::nonzero": 1}  # the check sees them
+    env = _make(case)
+    alg = build_ppo(env, PPO_CFG, seed=3)
+    obs = env.get_observations()
+    for _ in range(2):
+        obs = env.step(alg.act(obs))[0]
+    env.begin_step()
+    actions = {}
+
+    def act():
+        with capturable_sampling():
+            actions["a"] = alg.act(obs)
+        env.apply_actions(actions["a"])
+
+    assert _torch_host_reads(act) == {}
+    env.simulate()
+    env.count_step()
+    assert _torch_host_reads(env.finish_step) == {}
+
+
 def test_regular_step_names_the_push_steps():
     env = _make("decap")  # pushes every 3 steps
     assert pushes(env.cfg.randomization)
