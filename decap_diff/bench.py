@@ -255,9 +255,11 @@ def learnable_comparison(env, updates: int, wide_worlds: int = 0) -> dict:
     graph path capturing its graphs, ``update_s`` is the mean of the later ones. ``max_rel_grad_diff`` is
     the largest |graph - eager| / |eager| of dL/dw over the updates. On CUDA one more update of each path runs
     under Warp's activity timing (``gpu_activity``, :func:`gpu_activity`): whether the GPU's work or the host's
-    is what an update waits for, and which kernels. With ``wide_worlds``, ``wide`` times eager updates of that
-    many worlds (at most the env's) the same way: where one thread per world does serial work, more worlds cost
-    little more time and average more of the gradient's noise.
+    is what an update waits for, and which kernels. ``tile`` times eager updates with Featherstone's inertia matrix
+    through Warp's tile API (``LearnableUpdateCfg.tile_gemm``) the same way, with how far its dL/dw ends from the
+    eager path's. With ``wide_worlds``, ``wide`` times eager updates of that many worlds (at most the env's): where
+    one thread per world does serial work, more worlds cost little more time and average more of the gradient's
+    noise.
     """
     import numpy as np
 
@@ -288,19 +290,27 @@ def learnable_comparison(env, updates: int, wide_worlds: int = 0) -> dict:
                      "physics_steps": updater.rollout.cfg.steps,
                      "gpu_activity": gpu_activity(env.model.device,
                                                   functools.partial(updater.update, actor, schedule))}
-    if wide_worlds > 0:
-        updater = ScheduleUpdater(env, LearnableUpdateCfg(worlds=min(wide_worlds, env.num_envs)), seed=0)
+    def eager_updates(cfg: LearnableUpdateCfg) -> dict:
+        updater = ScheduleUpdater(env, cfg, seed=0)
         schedule = LearnableSchedule()
-        times = []
+        times, dl_dw = [], []
         for _ in range(3):
             _sync(env.model.device)
             t = time.perf_counter()
-            updater.update(actor, schedule)
+            dl_dw.append(updater.update(actor, schedule)["Learnable/dL_dw_g0"])
             _sync(env.model.device)
             times.append(time.perf_counter() - t)
         timed = functools.partial(updater.update, actor, schedule)
-        out["wide"] = {"worlds": updater.cfg.worlds, "first_update_s": times[0], "update_s": sum(times[1:]) / 2,
-                       "gpu_activity": gpu_activity(env.model.device, timed)}
+        return {"worlds": updater.cfg.worlds, "first_update_s": times[0], "update_s": sum(times[1:]) / 2,
+                "dL_dw": dl_dw, "gpu_activity": gpu_activity(env.model.device, timed)}
+
+    worlds = min(LearnableUpdateCfg.worlds, env.num_envs)
+    # Featherstone's inertia matrix through Warp's tile API: same worlds, sampling and schedule as "eager"
+    out["tile"] = eager_updates(LearnableUpdateCfg(worlds=worlds, tile_gemm=True))
+    out["tile"]["max_rel_grad_diff"] = float(np.max(np.abs(np.array(out["tile"]["dL_dw"]) - grads["eager"][:3])
+                                                  / np.maximum(np.abs(grads["eager"][:3]), 1e-30)))
+    if wide_worlds > 0:
+        out["wide"] = eager_updates(LearnableUpdateCfg(worlds=min(wide_worlds, env.num_envs)))
     eager, graph = np.array(grads["eager"]), np.array(grads["graph"])
     out["max_rel_grad_diff"] = float(np.max(np.abs(graph - eager) / np.maximum(np.abs(eager), 1e-30)))
     out["bit_identical"] = bool(np.array_equal(graph, eager))

@@ -75,7 +75,7 @@ class ScheduleUpdater:
         self.rollout = DiffRollout(
             env.spec,
             DiffCfg(device=str(env.model.device), world_count=cfg.worlds, dt=cfg.dt, steps=steps, graph=cfg.graph,
-                    **settings),
+                    tile_gemm=cfg.tile_gemm, **settings),
             joint_group=env.joint_groups(group_count) if group_count > 1 else None,
         )
         self.generator = torch.Generator(device="cpu").manual_seed(seed)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -62,6 +63,23 @@ def test_more_prior_means_less_tracking_error(check):
     (dloss_dw,) = check["params"]["weight"]["tape"]
     assert dloss_dw < 0.0
     assert abs(dloss_dw) > 1e-2 * check["loss"]  # not a silent zero
+
+
+def test_tile_gemm_gives_the_default_paths_loss_and_gradients(spec, rollout, scenario, check):
+    """Featherstone's inertia matrix and factor through Warp's tile API (``DiffCfg.tile_gemm``) change only float
+    round-off, in the loss and every gradient, as long as each step has its private copy of the tile path's scratch
+    too; without those copies the backward pass reads later steps' matrices and the gradients move by percents."""
+    loss, grads = DiffRollout(spec, replace(rollout.cfg, tile_gemm=True)).loss_and_grad(
+        weights=WEIGHT, wrt=PARAMETERS, **scenario)
+    assert loss == pytest.approx(check["loss"], rel=1e-5)
+    for name in PARAMETERS:
+        tape = np.asarray(check["params"][name]["tape"])
+        assert np.max(np.abs(grads[name] - tape)) <= 1e-4 * np.max(np.abs(tape)), name
+    shared = DiffRollout(spec, replace(rollout.cfg, tile_gemm=True, private_mass_matrix=False))
+    _, shared_grads = shared.loss_and_grad(weights=WEIGHT, wrt=PARAMETERS, **scenario)
+    off = max(float(np.max(np.abs(shared_grads[n] - np.asarray(check["params"][n]["tape"])))
+                    / np.max(np.abs(np.asarray(check["params"][n]["tape"])))) for n in PARAMETERS)
+    assert off > 1e-3, off
 
 
 def test_repeated_calls_are_identical(rollout, scenario, check):

@@ -125,6 +125,8 @@ class LearnableUpdateCfg:
             current action is held over the horizon).
         graph: On CUDA, replay the rollouts as captured CUDA graphs after their first call (``DiffCfg.graph``;
             off until its GPU test has passed).
+        tile_gemm: Featherstone's inertia matrix and its factor through Warp's tile API (``DiffCfg.tile_gemm``):
+            the same gradients to 2e-5 on the CPU; off until ``bench learnable`` has timed it on a GPU.
         gains: Also learn the prior's gains from the same rollouts (``prior=learnable`` only): their distribution
             over the joint groups of a leg at a fixed geometric mean, and each group's damping ratio
             (:class:`decap_diff.priors.gains.LearnableGains`); off: the robot's fixed prior gains, as in the paper.
@@ -140,6 +142,7 @@ class LearnableUpdateCfg:
     twin: TwinCfg = field(default_factory=TwinCfg)
     closed_loop: bool = True
     graph: bool = False
+    tile_gemm: bool = False
     gains: bool = False
     gain_lr: float = 0.1
     gain_bound: float = 2.0

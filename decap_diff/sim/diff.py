@@ -236,6 +236,9 @@ class DiffCfg:
         height_weight: Weight of the base-height term in the loss [rad²/m²]; 0 disables it.
         private_mass_matrix: Give every step its own copy of the solver's mass-matrix scratch buffers (correct
             adjoints; costs memory of about ``steps * world_count`` mass matrices and Jacobians).
+        tile_gemm: Featherstone's joint-space inertia H = Jᵀ M J and its Cholesky factor through Warp's tile API,
+            a thread block per articulation (``SolverFeatherstone(use_tile_gemm=True)``), instead of one thread per
+            articulation, which is 80 % of a schedule update on the CPU (``benchmarks/learnable_kernels_cpu.py``).
         torque_hold: Physics steps the DecAP torque is held after it is computed (zero-order hold): 10 at dt 0.5 ms
             reproduces the training simulator, which evaluates the law once per 5 ms step; 1 evaluates it every step.
         loss_every: Physics steps between loss samples: 10 at dt 0.5 ms samples the states the training simulator
@@ -277,6 +280,7 @@ class DiffCfg:
     collide_every: int = 1
     height_weight: float = 0.0
     private_mass_matrix: bool = True
+    tile_gemm: bool = False
     torque_hold: int = 1
     loss_every: int = 1
     min_armature: float = 0.0
@@ -640,6 +644,7 @@ def penalty_contact_kernel(
 # --- rollout ----------------------------------------------------------------------------------------------------
 
 _MASS_MATRIX_BUFFERS = ("M", "J", "P", "H", "L")  # SolverFeatherstone scratch shared across steps (newton 1.8)
+_TILE_VIEWS = ("_J_by_size", "_M_by_size", "_H_by_size", "_L_by_size")  # its per-size views of them (tile path)
 
 
 @dataclass
@@ -739,7 +744,7 @@ class DiffRollout:
             raise ValueError("unexpected body layout: worlds' bodies are not contiguous and equal in number")
         self._apply_figures()
 
-        self.solver = newton.solvers.SolverFeatherstone(model)
+        self.solver = newton.solvers.SolverFeatherstone(model, use_tile_gemm=cfg.tile_gemm)
         self.pipeline = newton.CollisionPipeline(
             model, rigid_contact_max=cfg.contacts_per_world * cfg.world_count, requires_grad=False
         )
@@ -1544,17 +1549,42 @@ class DiffRollout:
             raise ValueError("unexpected joint layout: worlds are not contiguous free joint + joints in action order")
         return q_index.astype(np.int32), qd_index.astype(np.int32), (world_q + 2).astype(np.int32)
 
-    def _allocate_mass_buffers(self) -> list[dict[str, wp.array]]:
-        """Per step, private copies of the solver's mass-matrix scratch arrays (see the module docstring)."""
+    def _allocate_mass_buffers(self) -> list[dict]:
+        """Per step, private copies of the solver's mass-matrix scratch arrays (see the module docstring); with the
+        tile path also the per-size views of them that its kernels read and write."""
         solver = self.solver
         missing = [name for name in _MASS_MATRIX_BUFFERS if not isinstance(getattr(solver, name, None), wp.array)]
-        if missing or solver.use_tile_gemm:
+        if solver.use_tile_gemm:
+            missing += [name for name in _TILE_VIEWS if not isinstance(getattr(solver, name, None), dict)]
+        if missing:
             raise RuntimeError(
                 f"SolverFeatherstone no longer has the scratch buffers {missing} this code swaps per step "
                 "(written for newton 1.8); set DiffCfg.private_mass_matrix=False"
             )
-        return [{name: wp.zeros_like(getattr(solver, name)) for name in _MASS_MATRIX_BUFFERS}
-                for _ in range(self.cfg.steps)]
+        return [self._private_mass_buffers() for _ in range(self.cfg.steps)]
+
+    def _private_mass_buffers(self) -> dict:
+        """One step's copies of the mass-matrix scratch, and for the tile path their per-size views, laid out as
+        ``SolverFeatherstone._allocate_model_aux_vars`` lays out the solver's own."""
+        from newton._src.solvers.featherstone.solver_featherstone import _group_view
+
+        solver = self.solver
+        buffers: dict = {name: wp.zeros_like(getattr(solver, name)) for name in _MASS_MATRIX_BUFFERS}
+        if solver.use_tile_gemm:
+            starts = {"J": solver.articulation_J_start.numpy(), "M": solver.articulation_M_start.numpy(),
+                      "H": solver.articulation_H_start.numpy()}
+            for name in _TILE_VIEWS:
+                buffers[name] = {}
+            for size, arts in solver._group_to_art.items():
+                joints, dofs = size
+                first, n = int(arts.numpy()[0]), arts.shape[0]
+                for name, (array, start, shape) in {
+                        "_J_by_size": ("J", "J", (n, 6 * joints, dofs)),
+                        "_M_by_size": ("M", "M", (n, 6 * joints, 6 * joints)),
+                        "_H_by_size": ("H", "H", (n, dofs, dofs)),
+                        "_L_by_size": ("L", "H", (n, dofs, dofs))}.items():
+                    buffers[name][size] = _group_view(buffers[array], starts[start][first], shape)
+        return buffers
 
 
 # --- gradient check ---------------------------------------------------------------------------------------------
