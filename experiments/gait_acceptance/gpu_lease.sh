@@ -69,7 +69,8 @@ if [ -z "${FROM:-}${CHECKS_ONLY:-}${AB:-}" ] && ! finished "$main"; then
   echo "lease: default run done $(date -u +%T)"
 fi
 gpu_check rollout tests/test_rollout.py graph_rollout_matches_eager train $(bench_size 4096 20) --rollout eager,graph
-gpu_check learnable tests/test_diff.py graph_replay_equals_eager learnable $(bench_size 4096 10)
+# 6 updates a path: with the tile and the 256-world updates the benchmark must end inside its 240 s on the GPU
+gpu_check learnable tests/test_diff.py graph_replay_equals_eager learnable $(bench_size 4096 6)
 # the env step against raw physics (the benchmarks README's open re-measurement after d4434ab)
 [ -f "$root/bench_env.json" ] || { timeout 180 python -m decap_diff.bench env $(bench_size 4096 200) \
   --json "$root/bench_env.json" >"$root/bench_env.log" 2>&1; echo "lease: bench env rc=$? $(date -u +%T)"; }
