@@ -6,7 +6,8 @@
 ``--exponential`` and ``--learnable`` are finished ``decap_diff.train stage=torque`` runs from the same position
 policy on the same card (``prior=exponential`` and ``prior=learnable``), ``--bench`` the JSON of ``python -m
 decap_diff.bench learnable``. ``update_s`` is the steady seconds per schedule update of the path the learnable run
-used (graph replay when its ``train.learnable.graph`` was on, else eager); the targets are the issue's.
+used: ``tile`` when its ``train.learnable.tile_gemm`` was on (the benchmark times the tile path eagerly), else
+graph replay when its ``train.learnable.graph`` was on, else eager; the targets are the issue's.
 """
 
 from __future__ import annotations
@@ -38,11 +39,15 @@ def diff_record(exponential: str, learnable: str, bench: str) -> dict:
     if len(devices) != 1:
         raise SystemExit(f"error: the runs and the benchmark ran on different cards: {sorted(map(str, devices))}")
     config = yaml.safe_load((Path(learnable) / "config.yaml").read_text())
-    graph = bool(config["train"]["learnable"].get("graph", False))
-    path = measured["learnable"]["graph" if graph else "eager"]
+    learnable_cfg = config["train"]["learnable"]
+    name = ("tile" if learnable_cfg.get("tile_gemm", False) else
+            "graph" if learnable_cfg.get("graph", False) else "eager")
+    if name not in measured["learnable"]:
+        raise SystemExit(f"error: {bench} has no {name!r} timing (a benchmark older than the learnable run's path)")
+    path = measured["learnable"][name]
     return {
         "device": devices.pop(), "commit": learn_summary.get("git_commit"),
-        "update_s": path["update_s"], "update_path": "graph" if graph else "eager",
+        "update_s": path["update_s"], "update_path": name,
         "learnable_stage_s": learn_s, "exponential_stage_s": exp_s, "stage_ratio": learn_s / exp_s,
         "targets": {"update_s": UPDATE_TARGET_S, "stage_ratio": STAGE_RATIO_TARGET},
         "met": {"update_s": path["update_s"] <= UPDATE_TARGET_S, "stage_ratio": learn_s / exp_s <= STAGE_RATIO_TARGET},

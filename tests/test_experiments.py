@@ -128,6 +128,14 @@ def test_diff_stage_record(tmp_path):
     record = module.diff_record(str(tmp_path / "exponential"), str(tmp_path / "learnable"), str(bench))
     assert record["update_s"] == 0.25 and record["update_path"] == "graph"
     assert record["stage_ratio"] == pytest.approx(1.1) and record["met"] == {"update_s": True, "stage_ratio": True}
+    # a learnable run on the tile path reports the tile timing, and a benchmark without one is refused
+    (tmp_path / "learnable" / "config.yaml").write_text(yaml.safe_dump({"train": {"learnable": {"tile_gemm": True}}}))
+    with pytest.raises(SystemExit, match="no 'tile' timing"):
+        module.diff_record(str(tmp_path / "exponential"), str(tmp_path / "learnable"), str(bench))
+    bench.write_text(json.dumps({"device": "NVIDIA H100", "learnable": {"eager": {"update_s": 2.0},
+                                                                         "tile": {"update_s": 0.4}}}))
+    record = module.diff_record(str(tmp_path / "exponential"), str(tmp_path / "learnable"), str(bench))
+    assert record["update_s"] == 0.4 and record["update_path"] == "tile" and not record["met"]["update_s"]
     bench.write_text(json.dumps({"device": "NVIDIA H200", "learnable": {}}))
     with pytest.raises(SystemExit, match="different cards"):
         module.diff_record(str(tmp_path / "exponential"), str(tmp_path / "learnable"), str(bench))

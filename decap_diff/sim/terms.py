@@ -215,7 +215,7 @@ def feet_swing_height_l2(f: Frame) -> Tensor:
 
 
 FOOT_SPEED_GAIN = 2.0
-"""Gain inside ``tanh`` of :func:`feet_clearance_l2` [s/m]: the foot-speed factor is 0.76 at 0.5 m/s, 0.96 at 1 m/s."""
+"""Gain inside ``tanh`` of :func:`feet_clearance_l2` [s/m]: a foot-speed factor of 0.76 at 0.5 m/s, 0.96 at 1 m/s."""
 
 
 def feet_clearance_l2(f: Frame) -> Tensor:
@@ -289,8 +289,8 @@ REWARD_TERMS: dict[str, Callable[[Frame], Tensor]] = {
 IMITATION_TERMS = tuple(n for n in REWARD_TERMS if n.startswith("imitation_"))
 IMITATION_EXP_TERMS = tuple(n for n in IMITATION_TERMS if n.endswith("_exp"))
 """The three exponential imitation terms: what the paper's reward-scale study (``EnvCfg.imitation_scale``) scales."""
-SHAPING_TERMS = ("base_height_l2", "feet_air_time", "feet_swing_height_l2", "feet_clearance_l2", "joint_pos_limits_l1",
-                 "stand_still_l1")
+SHAPING_TERMS = ("base_height_l2", "feet_air_time", "feet_swing_height_l2", "feet_clearance_l2",
+                 "joint_pos_limits_l1", "stand_still_l1")
 """Terms that read :attr:`Frame.shaping` (the env fills it)."""
 
 

@@ -86,11 +86,18 @@ if [ -n "${AB:-}" ]; then
 fi
 learnable_graph=false
 [ -f "$root/learnable_ok" ] && learnable_graph=true
-echo "lease: train.rollout=$mode, train.learnable.graph=$learnable_graph"
+# the tile path once this lease's `bench learnable` found it faster than eager with the same dL/dw
+learnable_tile=false
+python -c "import json, sys; d = json.load(open(sys.argv[1]))['learnable']
+sys.exit(not (d['tile']['update_s'] < d['eager']['update_s'] and d['tile']['max_rel_grad_diff'] < 1e-3))" \
+  "$root/bench_learnable.json" 2>/dev/null && learnable_tile=true
+echo "lease: train.rollout=$mode, train.learnable.graph=$learnable_graph," \
+  "train.learnable.tile_gemm=$learnable_tile"
 # torque_stage DIR PRIOR POSITION_CHECKPOINT IMITATION: a torque stage from a trained position policy (resumed)
 torque_stage() {
   finished "$1" || run python -m decap_diff.train robot=go1 stage=torque prior="$2" position_policy="$3" \
-    imitation="$4" train.learnable.graph=$learnable_graph train.rollout=$mode "${tiny[@]}" "$(resume "$1")" \
+    imitation="$4" train.learnable.graph=$learnable_graph train.learnable.tile_gemm=$learnable_tile \
+    train.rollout=$mode "${tiny[@]}" "$(resume "$1")" \
     hydra.run.dir="$1" \
     || { echo "lease: $2 stage stopped"; exit 1; }
 }
