@@ -290,6 +290,7 @@ def learnable_comparison(env, updates: int, wide_worlds: int = 0) -> dict:
                      "physics_steps": updater.rollout.cfg.steps,
                      "gpu_activity": gpu_activity(env.model.device,
                                                   functools.partial(updater.update, actor, schedule))}
+
     def eager_updates(cfg: LearnableUpdateCfg) -> dict:
         updater = ScheduleUpdater(env, cfg, seed=0)
         schedule = LearnableSchedule()

@@ -315,12 +315,10 @@ def test_captured_phases_dispatch_no_host_reads_inside_torch(case):
     for _ in range(2):
         obs = env.step(alg.act(obs))[0]
     env.begin_step()
-    actions = {}
 
-    def act():
+    def act():  # as RolloutStep._capture records it
         with capturable_sampling():
-            actions["a"] = alg.act(obs)
-        env.apply_actions(actions["a"])
+            env.apply_actions(alg.act(obs))
 
     assert _torch_host_reads(act) == {}
     env.simulate()

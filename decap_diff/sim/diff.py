@@ -1561,18 +1561,19 @@ class DiffRollout:
                 f"SolverFeatherstone no longer has the scratch buffers {missing} this code swaps per step "
                 "(written for newton 1.8); set DiffCfg.private_mass_matrix=False"
             )
-        return [self._private_mass_buffers() for _ in range(self.cfg.steps)]
+        starts = ({"J": solver.articulation_J_start.numpy(), "M": solver.articulation_M_start.numpy(),
+                   "H": solver.articulation_H_start.numpy()} if solver.use_tile_gemm else None)
+        return [self._private_mass_buffers(starts) for _ in range(self.cfg.steps)]
 
-    def _private_mass_buffers(self) -> dict:
-        """One step's copies of the mass-matrix scratch, and for the tile path their per-size views, laid out as
-        ``SolverFeatherstone._allocate_model_aux_vars`` lays out the solver's own."""
+    def _private_mass_buffers(self, starts: dict[str, np.ndarray] | None) -> dict:
+        """One step's copies of the mass-matrix scratch, and for the tile path (``starts``: the solver's matrix
+        offsets per articulation) their per-size views, laid out as ``SolverFeatherstone._allocate_model_aux_vars``
+        lays out the solver's own."""
         from newton._src.solvers.featherstone.solver_featherstone import _group_view
 
         solver = self.solver
         buffers: dict = {name: wp.zeros_like(getattr(solver, name)) for name in _MASS_MATRIX_BUFFERS}
-        if solver.use_tile_gemm:
-            starts = {"J": solver.articulation_J_start.numpy(), "M": solver.articulation_M_start.numpy(),
-                      "H": solver.articulation_H_start.numpy()}
+        if starts is not None:
             for name in _TILE_VIEWS:
                 buffers[name] = {}
             for size, arts in solver._group_to_art.items():
