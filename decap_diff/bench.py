@@ -246,7 +246,7 @@ def gpu_activity(device, run) -> dict | None:
             "top": [{"name": name, "calls": calls, "s": ms / 1000.0} for name, (calls, ms) in top]}
 
 
-def learnable_comparison(env, updates: int, wide_worlds: int = 0) -> dict:
+def learnable_comparison(env, updates: int, wide_worlds: int = 0, report=None) -> dict:
     """Seconds per learnable-schedule update (``decap_diff.learnable.ScheduleUpdater``: a taped closed-loop
     rollout and a prior-free one), eager and replayed from CUDA graphs, and how far their gradients end apart.
 
@@ -259,7 +259,8 @@ def learnable_comparison(env, updates: int, wide_worlds: int = 0) -> dict:
     through Warp's tile API (``LearnableUpdateCfg.tile_gemm``) the same way, with how far its dL/dw ends from the
     eager path's. With ``wide_worlds``, ``wide`` times eager updates of that many worlds (at most the env's): where
     one thread per world does serial work, more worlds cost little more time and average more of the gradient's
-    noise.
+    noise. The paths run in the order eager, tile, graph, wide; ``report(out)``, if given, gets the figures so far
+    after each one (a run cut short by a time limit keeps what it measured).
     """
     import numpy as np
 
@@ -270,51 +271,46 @@ def learnable_comparison(env, updates: int, wide_worlds: int = 0) -> dict:
 
     actor = build_ppo(env, PPOCfg(), seed=0).actor
     env.schedule = LearnableSchedule()
+    worlds = min(LearnableUpdateCfg.worlds, env.num_envs)
     out, grads = {}, {}
-    for mode in ("eager", "graph"):
-        cfg = LearnableUpdateCfg(worlds=min(LearnableUpdateCfg.worlds, env.num_envs), graph=mode == "graph")
-        updater = ScheduleUpdater(env, cfg, seed=0)
-        schedule = LearnableSchedule()
-        times, grads[mode] = [], []
-        for _ in range(updates):
-            _sync(env.model.device)
-            t = time.perf_counter()
-            scalars = updater.update(actor, schedule)
-            _sync(env.model.device)
-            times.append(time.perf_counter() - t)
-            grads[mode].append(scalars["Learnable/dL_dw_g0"])
-        # the second update of the graph path captures its graphs: the steady figure starts at the third
-        out[mode] = {"first_update_s": times[0], "second_update_s": times[1],
-                     "update_s": sum(times[2:]) / max(len(times) - 2, 1),
-                     "replayed": updater.rollout.last_replayed, "worlds": updater.cfg.worlds,
-                     "physics_steps": updater.rollout.cfg.steps,
-                     "gpu_activity": gpu_activity(env.model.device,
-                                                  functools.partial(updater.update, actor, schedule))}
+    done = report or (lambda figures: None)
 
-    def eager_updates(cfg: LearnableUpdateCfg) -> dict:
+    def timed_updates(cfg: LearnableUpdateCfg, count: int) -> tuple[list[float], list[float], ScheduleUpdater, dict]:
         updater = ScheduleUpdater(env, cfg, seed=0)
         schedule = LearnableSchedule()
         times, dl_dw = [], []
-        for _ in range(3):
+        for _ in range(count):
             _sync(env.model.device)
             t = time.perf_counter()
             dl_dw.append(updater.update(actor, schedule)["Learnable/dL_dw_g0"])
             _sync(env.model.device)
             times.append(time.perf_counter() - t)
-        timed = functools.partial(updater.update, actor, schedule)
-        return {"worlds": updater.cfg.worlds, "first_update_s": times[0], "update_s": sum(times[1:]) / 2,
-                "dL_dw": dl_dw, "gpu_activity": gpu_activity(env.model.device, timed)}
+        activity = gpu_activity(env.model.device, functools.partial(updater.update, actor, schedule))
+        return times, dl_dw, updater, activity
 
-    worlds = min(LearnableUpdateCfg.worlds, env.num_envs)
-    # Featherstone's inertia matrix through Warp's tile API: same worlds, sampling and schedule as "eager"
-    out["tile"] = eager_updates(LearnableUpdateCfg(worlds=worlds, tile_gemm=True))
-    out["tile"]["max_rel_grad_diff"] = float(np.max(np.abs(np.array(out["tile"]["dL_dw"]) - grads["eager"][:3])
-                                                  / np.maximum(np.abs(grads["eager"][:3]), 1e-30)))
+    def rel_diff(a, b) -> float:
+        a, b = np.asarray(a), np.asarray(b[:len(a)])
+        return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-30)))
+
+    for mode in ("eager", "tile", "graph"):
+        cfg = LearnableUpdateCfg(worlds=worlds, graph=mode == "graph", tile_gemm=mode == "tile")
+        times, grads[mode], updater, activity = timed_updates(cfg, updates)
+        # the second update of the graph path captures its graphs: the steady figure starts at the third
+        out[mode] = {"first_update_s": times[0], "second_update_s": times[1],
+                     "update_s": sum(times[2:]) / max(len(times) - 2, 1),
+                     "replayed": updater.rollout.last_replayed, "worlds": updater.cfg.worlds,
+                     "physics_steps": updater.rollout.cfg.steps, "dL_dw": grads[mode],
+                     "gpu_activity": activity}
+        if mode != "eager":
+            out[mode]["max_rel_grad_diff"] = rel_diff(grads[mode], grads["eager"])
+        done(out)
+    out["max_rel_grad_diff"] = out["graph"]["max_rel_grad_diff"]
+    out["bit_identical"] = bool(np.array_equal(grads["graph"], grads["eager"]))
     if wide_worlds > 0:
-        out["wide"] = eager_updates(LearnableUpdateCfg(worlds=min(wide_worlds, env.num_envs)))
-    eager, graph = np.array(grads["eager"]), np.array(grads["graph"])
-    out["max_rel_grad_diff"] = float(np.max(np.abs(graph - eager) / np.maximum(np.abs(eager), 1e-30)))
-    out["bit_identical"] = bool(np.array_equal(graph, eager))
+        times, dl_dw, updater, activity = timed_updates(LearnableUpdateCfg(worlds=min(wide_worlds, env.num_envs)), 3)
+        out["wide"] = {"worlds": updater.cfg.worlds, "first_update_s": times[0], "update_s": sum(times[1:]) / 2,
+                       "dL_dw": dl_dw, "gpu_activity": activity}
+    done(out)
     return out
 
 
@@ -402,7 +398,12 @@ def main(argv: list[str] | None = None) -> int:
         result["updates"] = update_comparison(env, max(2, args.steps))
         result["policy_steps_per_s"] = raw
     elif args.mode == "learnable":
-        result["learnable"] = learnable_comparison(env, max(3, args.steps), args.twin_worlds)
+        def partial(figures: dict) -> None:  # each path's figures reach --json as soon as they are measured
+            print(f"bench learnable: {', '.join(figures)} measured", file=sys.stderr, flush=True)
+            if args.json:
+                _write(args.json, {**result, "learnable": figures, "complete": False})
+
+        result["learnable"] = learnable_comparison(env, max(3, args.steps), args.twin_worlds, partial)
         result["policy_steps_per_s"] = raw
     else:
         env._reset_worlds(torch.ones(env.num_envs, dtype=torch.bool, device=env.torch_device))
@@ -442,12 +443,15 @@ def _packed(args, overrides: list[str]) -> int:
     return 0
 
 
+def _write(path: str, result: dict) -> None:
+    with open(path, "w") as f:
+        f.write(json.dumps(result, indent=2) + "\n")
+
+
 def _emit(result: dict, path: str) -> None:
-    text = json.dumps(result, indent=2)
-    print(text)
+    print(json.dumps(result, indent=2))
     if path:
-        with open(path, "w") as f:
-            f.write(text + "\n")
+        _write(path, result)
 
 
 if __name__ == "__main__":

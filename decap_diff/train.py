@@ -366,7 +366,9 @@ def _prior_gains(env) -> tuple[list[float], list[float]]:
 
 def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
     """Write ``policy.pt`` (both networks, deployment gains, prior) and per network the files of ``train.exports``
-    (ONNX, TorchScript, ``torch.export``: :mod:`decap_diff.policies.export`)."""
+    (ONNX, TorchScript, ``torch.export``: :mod:`decap_diff.policies.export`). Without a torque stage
+    (``torque_alg`` None, ``env`` the position stage's) ``position/policy.pt`` instead: the position network alone,
+    no prior and no export files, for the position policy's quality card and rollouts."""
     from omegaconf import OmegaConf
 
     from decap_diff.policies.bundle import (
@@ -386,9 +388,14 @@ def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
         arch, sd = extract_actor(position_alg.actor)
         networks["position"] = NetworkSpec(arch, sd, "position", cfg.env.position_action_scale,
                                            Gains(spec.per_joint(spec.kp).tolist(), spec.per_joint(spec.kd).tolist()))
-    arch, sd = extract_actor(torque_alg.actor)
-    networks["torque"] = NetworkSpec(arch, sd, "torque", cfg.env.torque_action_scale)
+    if torque_alg is not None:
+        arch, sd = extract_actor(torque_alg.actor)
+        networks["torque"] = NetworkSpec(arch, sd, "torque", cfg.env.torque_action_scale)
     schedule = env.schedule
+    prior = None if torque_alg is None else PriorSpec(
+        schedule.name, env.prior_weight, *_prior_gains(env), env.global_step,
+        # the optimizer's moments are training state (kept in the checkpoint), not deployment
+        {k: v for k, v in schedule.state_dict().items() if k != "optimizer"})
     bundle = PolicyBundle(
         robot=spec.name,
         joint_names=spec.joint_names,
@@ -401,12 +408,12 @@ def export(cfg: Config, run_dir: Path, position_alg, torque_alg, env) -> Path:
         torque_limits=[j.effort for j in spec.actuated_joints],
         networks=networks,
         deployment_gains=Gains(spec.per_joint(spec.deploy_kp).tolist(), spec.per_joint(spec.deploy_kd).tolist()),
-        prior=PriorSpec(schedule.name, env.prior_weight, *_prior_gains(env), env.global_step,
-                        # the optimizer's moments are training state (kept in the checkpoint), not deployment
-                        {k: v for k, v in schedule.state_dict().items() if k != "optimizer"}),
+        prior=prior,
         config=OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True),
         git_commit=git_commit(),
     )
+    if torque_alg is None:
+        return save_bundle(bundle, run_dir / "position" / "policy.pt")
     path = save_bundle(bundle, run_dir / "policy.pt")
     # the exports are conveniences, the bundle is the artifact: a failed one is a warning
     export_files(bundle, run_dir, cfg.train.exports,
@@ -542,6 +549,11 @@ def _run_stages(cfg: Config, run_dir: Path, spec, dist, scale: Scale) -> dict:
                                              "wall_s": time.time() - t0 + out["record"]["resumed_wall_s"]}
             if dist.is_main:
                 _write_json(summary_path, summary)
+                if cfg.stage == "position" and cfg.train.quality:  # a position-only run: its policy's card
+                    bundle = export(cfg, run_dir, position_alg, None, env)
+                    cards = quality_cards(bundle, scale.device, cfg.train.seed)
+                    summary["quality"] = {name: card for name, card in cards.items() if name != "torque"}
+                    _write_json(summary_path, summary)
             del env
     if "collect" in stages:
         if cfg.resume and (run_dir / "imitation.npz").exists() and "collect" in summary["stages"]:

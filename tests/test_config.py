@@ -192,11 +192,12 @@ def test_cassie_shapes_a_bipeds_position_stage_and_observes_its_angular_velocity
     assert _composed("robot=go1").env.position_rewards.get("is_terminated") is None  # Go1's shaping is unchanged
 
 
-def test_the_foot_clearance_term_is_listed_off_and_weighted_by_one_override():
-    assert _composed("robot=go1").env.position_rewards["feet_clearance_l2"] == 0.0  # not in the trained reward
-    weighted = _composed("robot=go1", "env.position_rewards.feet_clearance_l2=-10")
+@pytest.mark.parametrize("term", ["feet_clearance_l2", "feet_air_time_variance"])
+def test_the_dragging_foot_terms_are_listed_off_and_weighted_by_one_override(term):
+    assert _composed("robot=go1").env.position_rewards[term] == 0.0  # not in the trained reward
+    weighted = _composed("robot=go1", f"env.position_rewards.{term}=-10")
     validate(weighted)
-    assert weighted.env.position_rewards["feet_clearance_l2"] == -10.0
+    assert weighted.env.position_rewards[term] == -10.0
 
 
 @pytest.mark.parametrize(("robot", "mass", "noise"), [

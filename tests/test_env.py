@@ -410,25 +410,39 @@ def test_shaping_terms_stay_out_of_torque_modes(decap_env):
 
 def test_air_time_is_measured_from_lift_off_to_touch_down():
     # The kernel the substep graph runs once per policy step, on hand-made contact flags (2 worlds, 2 bodies = the
-    # feet, dt 0.02). Foot 0 of world 0: contact, 2 steps in the air, contact -> the touch-down step reports 3
-    # control periods (0.06 s), every other step 0; feet that stay on the ground report nothing.
+    # feet, dt 0.02). Foot 0 of world 0: contact, 2 steps in the air, 3 in contact, air -> the touch-down step
+    # reports 3 control periods (0.06 s) and keeps them as the last swing; the lift-off after the 3 contact samples
+    # ends a stance of 4 periods (0.08 s: from the last air sample to the first); feet that stay on the ground
+    # report nothing.
     import warp as wp
 
     from decap_diff.sim.kernels import foot_air_time_kernel
 
-    air = wp.zeros((2, 2), dtype=float, device="cpu")
+    def zeros():
+        return wp.zeros((2, 2), dtype=float, device="cpu")
+
+    air, contact_time, out, last_air, last_stance = zeros(), zeros(), zeros(), zeros(), zeros()
     last = wp.ones((2, 2), dtype=float, device="cpu")
-    out = wp.zeros((2, 2), dtype=float, device="cpu")
     feet = wp.array([0, 1], dtype=wp.int32, device="cpu")
-    reported = []
-    for foot0 in (1.0, 0.0, 0.0, 1.0, 1.0):
+    reported, swings, stances, in_contact = [], [], [], []
+    for foot0 in (1.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0):
         contact = wp.array([[foot0, 1.0], [1.0, 1.0]], dtype=float, device="cpu")
-        wp.launch(foot_air_time_kernel, dim=(2, 2), inputs=[contact, feet, 0.02], outputs=[air, last, out],
-                  device="cpu")
+        wp.launch(foot_air_time_kernel, dim=(2, 2), inputs=[contact, feet, 0.02],
+                  outputs=[air, contact_time, last, out, last_air, last_stance], device="cpu")
         reported.append(out.numpy().copy())
-    assert [float(r[0, 0]) for r in reported] == pytest.approx([0.0, 0.0, 0.0, 0.06, 0.0])
+        swings.append(float(last_air.numpy()[0, 0]))
+        stances.append(float(last_stance.numpy()[0, 0]))
+        in_contact.append(float(contact_time.numpy()[0, 0]))
+    assert [float(r[0, 0]) for r in reported] == pytest.approx([0.0, 0.0, 0.0, 0.06, 0.0, 0.0, 0.0])
     assert all(float(np.abs(r).sum() - abs(r[0, 0])) == 0.0 for r in reported)
-    assert air.numpy()[0, 0] == 0.0 and last.numpy()[0, 0] == 1.0
+    assert swings == pytest.approx([0.0, 0.0, 0.0, 0.06, 0.06, 0.06, 0.06])
+    # the first lift-off ends the spawn's stance (contact_time 0.02 after one sample, + 0.02); the second one 0.08
+    assert stances == pytest.approx([0.0, 0.04, 0.04, 0.04, 0.04, 0.04, 0.08])
+    assert in_contact == pytest.approx([0.02, 0.0, 0.0, 0.02, 0.04, 0.06, 0.0])
+    assert air.numpy()[0, 0] == pytest.approx(0.02) and last.numpy()[0, 0] == 0.0
+    # the feet that never left the ground: no swing or stance has ended
+    assert float(np.abs(last_air.numpy()).sum() - swings[-1]) == 0.0
+    assert float(np.abs(last_stance.numpy()).sum() - stances[-1]) == 0.0
 
 
 def test_touchdown_air_time_reaches_the_frame(shaped_env):
@@ -436,8 +450,14 @@ def test_touchdown_air_time_reaches_the_frame(shaped_env):
     env = shaped_env
     env.step(torch.zeros(env.num_envs, env.num_actions))
     assert env.frame.foot_touchdown_air_time.data_ptr() == env.foot_touchdown_air_time.data_ptr()
+    assert env.frame.foot_last_air_time.data_ptr() == env.foot_last_air_time.data_ptr()
+    assert env.frame.foot_last_stance_time.data_ptr() == env.foot_last_stance_time.data_ptr()
+    for times in (env.foot_air_time, env.foot_contact_time, env.foot_last_air_time, env.foot_last_stance_time):
+        times.fill_(0.3)
     env._reset_worlds(torch.tensor([True, False, False, False]))
-    assert float(env.foot_air_time[0].abs().sum()) == 0.0 and bool((env.last_foot_contact[0] == 1.0).all())
+    assert bool((env.last_foot_contact[0] == 1.0).all())
+    for times in (env.foot_air_time, env.foot_contact_time, env.foot_last_air_time, env.foot_last_stance_time):
+        assert float(times[0].abs().sum()) == 0.0 and bool((times[1] == 0.3).all())
 
 
 def test_a_blown_up_world_recovers_after_one_reset(shaped_env):

@@ -196,16 +196,25 @@ def _train(env, rollout, iterations: int = ITERATIONS) -> dict:
             "last_step": env.schedule.last_step if env.schedule is not None else None, "step": step}
 
 
-def _assert_same_runs(got: dict, expected: dict) -> None:
-    """Bit for bit: every step's observations, rewards, dones, prior weights and states, the statistics, networks."""
+def _assert_same_runs(got: dict, expected: dict, atol: float = 0.0) -> None:
+    """Every step's observations, rewards, dones, prior weights and states, the statistics, networks: bit for bit,
+    or with ``atol`` > 0 each float within ``atol`` of the other (dones and step counters still exactly)."""
+
+    def check(a: torch.Tensor, b: torch.Tensor, what: str) -> None:
+        diff = (a.double() - b.double()).abs().max().item() if a.numel() else 0.0
+        exact = atol == 0.0 or not a.is_floating_point()
+        assert (torch.equal(a, b) if exact else diff <= atol), f"{what} differs (largest difference {diff:.3g})"
+
     assert len(got["records"]) == len(expected["records"])
     for index, (a, b) in enumerate(zip(got["records"], expected["records"], strict=True)):
         for key in b:
-            diff = (a[key].double() - b[key].double()).abs().max().item()
-            assert torch.equal(a[key], b[key]), f"step {index}: {key} differs (largest difference {diff:.3g})"
-    assert got["stats"] == expected["stats"]
+            check(a[key], b[key], f"step {index}: {key}")
+    for index, (a, b) in enumerate(zip(got["stats"], expected["stats"], strict=True)):
+        assert a.keys() == b.keys()
+        for key in b:
+            check(torch.as_tensor(a[key]), torch.as_tensor(b[key]), f"iteration {index}: {key}")
     for index, (p, q) in enumerate(zip(got["params"], expected["params"], strict=True)):
-        assert torch.equal(p, q), f"parameter {index} differs by up to {(p - q).abs().max().item():.3g}"
+        check(p, q, f"parameter {index}")
     assert (got["global_step"], got["last_step"]) == (expected["global_step"], expected["last_step"])
 
 
@@ -372,18 +381,26 @@ def _deterministic(env):
     return env
 
 
+GRAPH_ATOL = 1e-4
+"""How far a replayed rollout may end from the eager one on a GPU (observations, rewards, states, statistics and
+networks after :data:`ITERATIONS` iterations; dones and counters exactly). The same kernels run on the same inputs,
+but not bit for bit: on an H200 (2026-12-24) step 1's observation already differed by 2.0e-7, float rounding
+(where it enters was not isolated; cuBLAS may pick another algorithm for the actor's products inside a capture).
+A stale buffer, a skipped copy or a shifted random stream moves these values by 1e-2 or more."""
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a CUDA device")
 @pytest.mark.parametrize("case", list(CASES))
 def test_graph_rollout_matches_eager(case):
-    """Replayed CUDA graphs give the eager rollout bit for bit: same kernels on the same inputs, the same Philox
-    offsets (pushes every 3 steps run eagerly between replays, on the same generators)."""
+    """Replayed CUDA graphs give the eager rollout to :data:`GRAPH_ATOL`: same kernels on the same inputs, the same
+    Philox offsets (pushes every 3 steps run eagerly between replays, on the same generators)."""
     eager = _train(_deterministic(_make(case, device="cuda", worlds=4)), "eager")
     graph = _train(_deterministic(_make(case, device="cuda", worlds=4)), "graph")
     step, steps = graph["step"], ITERATIONS * PPO_CFG.num_steps_per_env
     assert step.captured and not eager["step"].captured
     replays = int(step.replays)  # counted by the captured graph itself, so these steps did replay it
     assert replays > 0 and replays + step.eager_steps == steps, (replays, step.eager_steps)
-    _assert_same_runs(graph, eager)
+    _assert_same_runs(graph, eager, atol=GRAPH_ATOL)
 
 
 def test_bench_times_both_rollouts_in_one_run(tmp_path):

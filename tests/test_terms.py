@@ -44,6 +44,8 @@ def _frame(**values) -> Frame:
         "ref_foot_pos_b": torch.zeros(W, F, 3),
         "ref_foot_height": torch.zeros(W, F),
         "foot_touchdown_air_time": torch.zeros(W, F),
+        "foot_last_air_time": torch.zeros(W, F),
+        "foot_last_stance_time": torch.zeros(W, F),
         "terminated": torch.zeros(W),
     }
     fields.update({name: t(value) for name, value in values.items()})
@@ -122,6 +124,14 @@ CASES = {
     "feet_air_time": (
         {"commands": [[0.4, 0.0, 0.0], [0.05, 0.0, 0.05]], "foot_touchdown_air_time": [[0.7, 0.2], [0.7, 0.2]]},
         [-0.1, 0.0],
+    ),
+    # Two feet: unbiased variance (a - b)² / 2, durations clipped at 0.5 s. World 0 moves (cmd (0.4, 0, 0)): swings
+    # 0.3 and 0.1 s -> 0.02; stances 0.9 (-> 0.5) and 0.3 s -> 0.02; sum 0.04 (a foot with short hops and long
+    # stances). World 1: the same feet with a command in the dead band -> 0.
+    "feet_air_time_variance": (
+        {"commands": [[0.4, 0.0, 0.0], [0.05, 0.0, 0.05]], "foot_last_air_time": [[0.3, 0.1], [0.3, 0.1]],
+         "foot_last_stance_time": [[0.9, 0.3], [0.9, 0.3]]},
+        [0.04, 0.0],
     ),
     # World 0: foot 0 in the air at 0.03 m -> (0.03 - 0.08)² = 0.0025; foot 1 in contact (ignored). World 1: both
     # in the air at the target and 0.1 m above it -> 0 + 0.01.

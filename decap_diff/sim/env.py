@@ -293,8 +293,11 @@ class LeggedEnv:
         F = len(spec.feet)
         self._wp_foot_body = wp.array(np.asarray(layout.foot_bodies, dtype=np.int32), dtype=wp.int32, device=wdev)
         self._wp_air_time = wp.zeros((W, F), dtype=float, device=wdev)
+        self._wp_contact_time = wp.zeros((W, F), dtype=float, device=wdev)
         self._wp_last_contact = wp.ones((W, F), dtype=float, device=wdev)
         self._wp_touchdown_air = wp.zeros((W, F), dtype=float, device=wdev)
+        self._wp_last_air = wp.zeros((W, F), dtype=float, device=wdev)
+        self._wp_last_stance = wp.zeros((W, F), dtype=float, device=wdev)
 
         view = wp.to_torch
         self.tau_ff, self.q_target = view(self._wp_tau_ff), view(self._wp_q_target)
@@ -311,6 +314,9 @@ class LeggedEnv:
         self.foot_air_time = view(self._wp_air_time)  # [s] since the foot left the ground, (W, F)
         self.last_foot_contact = view(self._wp_last_contact)  # 1 where the foot touched at the last step
         self.foot_touchdown_air_time = view(self._wp_touchdown_air)  # [s] of swings ending at this step, else 0
+        self.foot_contact_time = view(self._wp_contact_time)  # [s] since the foot touched down, (W, F)
+        self.foot_last_air_time = view(self._wp_last_air)  # [s] of each foot's last complete swing
+        self.foot_last_stance_time = view(self._wp_last_stance)  # [s] of each foot's last complete stance
         # MuJoCo-Warp's acceleration warm start: per-world solver state that outlives a reset of joint_q/joint_qd
         self.solver_warmstart = view(self.solver.mjw_data.qacc_warmstart)
         self.joint_q = view(self.state_0.joint_q).view(W, layout.coord_count)
@@ -581,7 +587,8 @@ class LeggedEnv:
         )
         wp.launch(foot_air_time_kernel, dim=self._wp_air_time.shape,
                   inputs=[self._wp_contact, self._wp_foot_body, self.sim_cfg.control_dt],
-                  outputs=[self._wp_air_time, self._wp_last_contact, self._wp_touchdown_air], device=self.model.device)
+                  outputs=[self._wp_air_time, self._wp_contact_time, self._wp_last_contact, self._wp_touchdown_air,
+                           self._wp_last_air, self._wp_last_stance], device=self.model.device)
         wp.launch(overflow_count_kernel, dim=(W, len(self.overflow_names)),
                   inputs=[self._wp_overflow, self._wp_overflow_bits], outputs=[self._wp_overflow_counts],
                   device=self.model.device)
@@ -624,7 +631,8 @@ class LeggedEnv:
     def _warmup_state(self) -> list:
         s = self.state_0
         return [s.joint_q, s.joint_qd, s.body_q, s.body_qd, self.solver.mjw_data.qacc_warmstart, self._wp_air_time,
-                self._wp_last_contact, self._wp_overflow_counts]
+                self._wp_contact_time, self._wp_last_contact, self._wp_last_air, self._wp_last_stance,
+                self._wp_overflow_counts]
 
     def reference_at(self, table: torch.Tensor, lag: int = 0) -> torch.Tensor:
         """Each world's entry of a (N, T, ...) reference table at its episode step minus ``lag`` (clamped).
@@ -694,6 +702,8 @@ class LeggedEnv:
             penalised_contact=contact[:, self.penalised_index],
             commands=self.commands,
             foot_touchdown_air_time=self.foot_touchdown_air_time,
+            foot_last_air_time=self.foot_last_air_time,
+            foot_last_stance_time=self.foot_last_stance_time,
             shaping=self.shaping_targets,
         )
         if self.reference is not None:
@@ -758,7 +768,8 @@ class LeggedEnv:
         # it stays NaN and would poison the reset world on every later step, so it is cleared with the world. (One
         # masked fill; Newton's SolverMuJoCo.reset clears more buffers but cost 0.3 of the env's H200 step rate.)
         self.solver_warmstart.masked_fill_(m, 0.0)
-        self.foot_air_time.masked_fill_(m, 0.0)
+        for times in (self.foot_air_time, self.foot_contact_time, self.foot_last_air_time, self.foot_last_stance_time):
+            times.masked_fill_(m, 0.0)
         self.last_foot_contact.masked_fill_(m, 1.0)
         self._randomize_reset(m)
 

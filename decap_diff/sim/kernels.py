@@ -147,32 +147,46 @@ def foot_air_time_kernel(
     foot_body: wp.array[wp.int32],
     dt: float,
     air_time: wp.array2d[float],
+    contact_time: wp.array2d[float],
     last_contact: wp.array2d[float],
     touchdown_air_time: wp.array2d[float],
+    last_air_time: wp.array2d[float],
+    last_stance_time: wp.array2d[float],
 ):
-    """Advance each foot's air time by one policy period and report the air time of swings that just ended.
+    """Advance each foot's air and contact time by one policy period; report the swings and stances that just ended.
 
     A foot in the air for k policy steps that touches down at the next one reports (k + 1) periods (the flight
-    between its last and its first contact sample); every other entry of ``touchdown_air_time`` is 0. Launched with
-    dim (world_count, foot_count) once per policy step, after the contact flags.
+    between its last and its first contact sample) in ``touchdown_air_time`` at that step and keeps it in
+    ``last_air_time``; every other entry of ``touchdown_air_time`` is 0. A stance of k contact samples ends the same
+    way at lift-off, in ``last_stance_time`` (Isaac Lab's contact sensor's last air and contact times). Launched
+    with dim (world_count, foot_count) once per policy step, after the contact flags.
 
     Args:
         in_contact: Ground-contact flag per body, (world_count, body_count).
         foot_body: Body index (within a world) of each foot, (foot_count,).
         dt: Policy period [s].
-        air_time: Seconds since each foot left the ground, (world_count, foot_count); updated.
+        air_time: Seconds since each foot left the ground (0 in contact), (world_count, foot_count); updated.
+        contact_time: Seconds since each foot touched down (0 in the air), (world_count, foot_count); updated.
         last_contact: Contact flag of the previous policy step, (world_count, foot_count); updated.
         touchdown_air_time: Output [s], (world_count, foot_count).
+        last_air_time: Duration of each foot's last complete swing [s]; updated at touch-downs.
+        last_stance_time: Duration of each foot's last complete stance [s]; updated at lift-offs.
     """
     world, foot = wp.tid()
     contact = in_contact[world, foot_body[foot]] > 0.0
     air = air_time[world, foot] + dt
+    stance = contact_time[world, foot] + dt
     touchdown_air_time[world, foot] = 0.0
-    if contact and last_contact[world, foot] == 0.0:
-        touchdown_air_time[world, foot] = air
     if contact:
+        if last_contact[world, foot] == 0.0:
+            touchdown_air_time[world, foot] = air
+            last_air_time[world, foot] = air
         air_time[world, foot] = 0.0
+        contact_time[world, foot] = stance
         last_contact[world, foot] = 1.0
     else:
+        if last_contact[world, foot] == 1.0:
+            last_stance_time[world, foot] = stance
         air_time[world, foot] = air
+        contact_time[world, foot] = 0.0
         last_contact[world, foot] = 0.0

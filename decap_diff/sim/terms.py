@@ -73,6 +73,8 @@ class Frame:
     ref_foot_pos_b: Tensor | None = None  # (W, F, 3) r̂ᵉ [m]
     ref_foot_height: Tensor | None = None  # (W, F) r̂ᶻ [m]
     foot_touchdown_air_time: Tensor | None = None  # (W, F) [s] air time of a swing ending at this step, else 0
+    foot_last_air_time: Tensor | None = None  # (W, F) [s] duration of each foot's last complete swing
+    foot_last_stance_time: Tensor | None = None  # (W, F) [s] duration of each foot's last complete stance
     terminated: Tensor | None = None  # (W,) 1 where the episode ends at this step by a failure (not the time limit)
     shaping: ShapingTargets | None = None
 
@@ -208,6 +210,23 @@ def feet_air_time(f: Frame) -> Tensor:
     return torch.sum((f.foot_touchdown_air_time - f.shaping.air_time) * touchdown, dim=1) * _moving_command(f)
 
 
+GAIT_TIME_CLIP_S = 0.5
+"""Swing and stance durations above this count as this in :func:`feet_air_time_variance` [s] (Isaac Lab's Spot)."""
+
+
+def feet_air_time_variance(f: Frame) -> Tensor:
+    """Variance over the feet of their last swing's duration plus that of their last stance's, each clipped at
+    :data:`GAIT_TIME_CLIP_S`, while the command asks to move (penalty).
+
+    Isaac Lab's Spot ``air_time_variance_penalty`` (unbiased variance, as ``torch.var``), gated by the command like
+    :func:`feet_air_time` (a standing robot's last swings are stale): every foot should swing and stand as long as
+    the others, so a foot that drags (short hops, long stances) pays where the others step properly.
+    """
+    air = torch.clamp(f.foot_last_air_time, max=GAIT_TIME_CLIP_S)
+    stance = torch.clamp(f.foot_last_stance_time, max=GAIT_TIME_CLIP_S)
+    return (torch.var(air, dim=1) + torch.var(stance, dim=1)) * _moving_command(f)
+
+
 def feet_swing_height_l2(f: Frame) -> Tensor:
     """Σ over feet in the air of (foot-centre height − swing target)² (penalty; unitree_rl_gym's
     ``feet_swing_height``)."""
@@ -277,6 +296,7 @@ REWARD_TERMS: dict[str, Callable[[Frame], Tensor]] = {
         imitation_base_height_l2,
         base_height_l2,
         feet_air_time,
+        feet_air_time_variance,
         feet_swing_height_l2,
         feet_clearance_l2,
         joint_pos_limits_l1,
@@ -289,8 +309,8 @@ REWARD_TERMS: dict[str, Callable[[Frame], Tensor]] = {
 IMITATION_TERMS = tuple(n for n in REWARD_TERMS if n.startswith("imitation_"))
 IMITATION_EXP_TERMS = tuple(n for n in IMITATION_TERMS if n.endswith("_exp"))
 """The three exponential imitation terms: what the paper's reward-scale study (``EnvCfg.imitation_scale``) scales."""
-SHAPING_TERMS = ("base_height_l2", "feet_air_time", "feet_swing_height_l2", "feet_clearance_l2",
-                 "joint_pos_limits_l1", "stand_still_l1")
+SHAPING_TERMS = ("base_height_l2", "feet_air_time", "feet_air_time_variance", "feet_swing_height_l2",
+                 "feet_clearance_l2", "joint_pos_limits_l1", "stand_still_l1")
 """Terms that read :attr:`Frame.shaping` (the env fills it)."""
 
 

@@ -18,7 +18,11 @@
 # with CHECKS_ONLY=1 it is step 2 alone. With AB="OVERRIDES" (training overrides, e.g.
 # AB="env.position_rewards.feet_clearance_l2=-50") step 1 is skipped and, after step 2, one run of the defaults with
 # those overrides (ROOT/ab: position, collection, torque stage, quality cards) ends the lease, an A/B against a
-# committed default run (experiments/results/go1_h100_default).
+# committed default run (experiments/results/go1_h100_default). With POSITION_AB="OVERRIDES|OVERRIDES|..." step 1 is
+# skipped and, after the rollout-graph check, position stages alone, one per variant (ROOT/pos_N, N in the order
+# given; ROOT/position_variants.txt), each ending with its position policy's quality card (summary.json["quality"]):
+# the gait shaping's A/B at a third of a whole run's cost; the rest of step 2 follows them. E.g.
+#   POSITION_AB="env.position_rewards.feet_air_time_variance=-10|+env.position_rewards.feet_half_contact=0.25"
 # Everything appends to ROOT/lease.log; poll it from later calls (`tail ROOT/lease.log`) and copy ROOT back each
 # time, since a machine can be taken back at any moment (then carry ROOT to the next machine and start this again).
 #
@@ -61,7 +65,7 @@ gpu_check() {
 # the training rollout: CUDA graphs once this ROOT's rollout-graph test passed, else eager
 rollout_mode() { [ -f "$root/rollout_ok" ] && echo graph || echo eager; }
 main=$root/main
-if [ -z "${FROM:-}${CHECKS_ONLY:-}${AB:-}" ] && ! finished "$main"; then
+if [ -z "${FROM:-}${CHECKS_ONLY:-}${AB:-}${POSITION_AB:-}" ] && ! finished "$main"; then
   mode=$(rollout_mode)
   echo "lease: the default run, train.rollout=$mode"
   run python -m decap_diff.train robot=go1 train.rollout=$mode "${tiny[@]}" "$(resume "$main")" \
@@ -69,13 +73,32 @@ if [ -z "${FROM:-}${CHECKS_ONLY:-}${AB:-}" ] && ! finished "$main"; then
   echo "lease: default run done $(date -u +%T)"
 fi
 gpu_check rollout tests/test_rollout.py graph_rollout_matches_eager train $(bench_size 4096 20) --rollout eager,graph
-# 6 updates a path: with the tile and the 256-world updates the benchmark must end inside its 240 s on the GPU
-gpu_check learnable tests/test_diff.py graph_replay_equals_eager learnable $(bench_size 4096 6)
-# the env step against raw physics (the benchmarks README's open re-measurement after d4434ab)
-[ -f "$root/bench_env.json" ] || { timeout 180 python -m decap_diff.bench env $(bench_size 4096 200) \
-  --json "$root/bench_env.json" >"$root/bench_env.log" 2>&1; echo "lease: bench env rc=$? $(date -u +%T)"; }
+later_checks() {
+  # 6 updates a path (bench learnable writes each path's figures as it goes, so a cut-short run keeps them)
+  gpu_check learnable tests/test_diff.py graph_replay_equals_eager learnable $(bench_size 4096 6)
+  # the env step against raw physics (the benchmarks README's open re-measurement after d4434ab)
+  [ -f "$root/bench_env.json" ] || { timeout 180 python -m decap_diff.bench env $(bench_size 4096 200) \
+    --json "$root/bench_env.json" >"$root/bench_env.log" 2>&1; echo "lease: bench env rc=$? $(date -u +%T)"; }
+}
+[ -n "${POSITION_AB:-}" ] || later_checks  # a position A/B runs them after its variants: the gait comes first
 [ -n "${CHECKS_ONLY:-}" ] && { echo "lease: done (checks only) $(date -u +%FT%TZ)"; exit 0; }
 mode=$(rollout_mode)
+if [ -n "${POSITION_AB:-}" ]; then
+  # position stages alone, one per variant (each with its policy's quality card in ROOT/pos_N/summary.json)
+  IFS='|' read -r -a variants <<<"$POSITION_AB"
+  [ -f "$root/position_variants.txt" ] || for n in "${!variants[@]}"; do echo "$n ${variants[$n]}"; done \
+    >"$root/position_variants.txt"
+  for n in "${!variants[@]}"; do
+    read -r -a overrides <<<"${variants[$n]}"
+    echo "lease: position variant $n (${variants[$n]}), train.rollout=$mode"
+    finished "$root/pos_$n" || run python -m decap_diff.train robot=go1 stage=position "${overrides[@]}" \
+      train.rollout=$mode "${tiny[@]}" "$(resume "$root/pos_$n")" hydra.run.dir="$root/pos_$n" \
+      || { echo "lease: position variant $n stopped"; exit 1; }
+  done
+  later_checks
+  echo "lease: done (position A/B) $(date -u +%FT%TZ)"
+  exit 0
+fi
 if [ -n "${AB:-}" ]; then
   read -r -a ab <<<"$AB"
   echo "lease: the A/B run ($AB), train.rollout=$mode"

@@ -65,7 +65,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "warpcache"
         if args.update:
-            with tarfile.open(args.out) as tar:
+            with tarfile.open(args.out) as tar:  # plain or gzip (tarfile detects which)
                 tar.extractall(tmp, filter="data")
             for module in loaded:  # the stale builds of an updated module
                 for stale in (root / wp.config.version).glob(f"wp_{module.name}_*"):
@@ -81,9 +81,12 @@ def main() -> None:
         for path in root.rglob("*"):
             if path.suffix in (".cu", ".cpp", ".o"):
                 path.unlink()
+        # the tile modules' link-time inputs (30 MB on 2026-12-24): needed to build a CUBIN, not to load one
+        shutil.rmtree(root / wp.config.version / "lto", ignore_errors=True)
         (root / "sitecustomize.py").write_text(SITECUSTOMIZE)
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        with tarfile.open(args.out, "w") as tar:
+        # gzip: 20 MB of CUBINs pack into 3.4 MB, room beside the last wheelhouse part in one call's carry
+        with tarfile.open(args.out, "w:gz") as tar:
             tar.add(root, arcname="warpcache")
         size = args.out.stat().st_size / 1e6
         print(f"warp_cache: {len(loaded) - len(failed)} modules for sm_{args.arch}, {size:.1f} MB in {args.out}")
