@@ -139,3 +139,33 @@ def test_diff_stage_record(tmp_path):
     bench.write_text(json.dumps({"device": "NVIDIA H200", "learnable": {}}))
     with pytest.raises(SystemExit, match="different cards"):
         module.diff_record(str(tmp_path / "exponential"), str(tmp_path / "learnable"), str(bench))
+
+
+def test_pick_variant_takes_the_passing_variant_whose_lowest_foot_lifts_highest(tmp_path):
+    # four position-stage variants of a lease: 0 and 2 meet every threshold (lowest foot 0.035 and 0.05 m), 1 drags
+    # a foot (0.003 m) and walks 0.15 m/s too slowly, 3 has no summary yet (its run did not finish)
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("pick_variant", EXPERIMENTS / "gait_acceptance" / "pick_variant.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    card = {"base_height_m": 0.27, "foot_clearance_m": 0.05, "lowest_foot_clearance_m": 0.035, "duty_factor": 0.6,
+            "vx_mps": 0.38, "cmd_vx_mps": 0.4, "falls_per_world": 0.0}
+    cards = [card, {**card, "lowest_foot_clearance_m": 0.003, "vx_mps": 0.25},
+             {**card, "lowest_foot_clearance_m": 0.05}]
+    lines = []
+    for n, c in enumerate(cards):
+        (tmp_path / f"pos_{n}").mkdir()
+        (tmp_path / f"pos_{n}" / "summary.json").write_text(json.dumps({"stages": {}, "quality": {"position": c}}))
+        lines.append(f"{n} env.position_rewards.x={n}")
+    (tmp_path / "position_variants.txt").write_text("\n".join(lines + ["3 +env.position_rewards.y=1"]) + "\n")
+    rows = module.table(tmp_path)
+    assert [row["failed"] for row in rows] == [[], ["lowest_foot_clearance_m", "vx_error_mps"], [],
+                                               list(module.THRESHOLDS)]
+    assert rows[3]["overrides"] == "+env.position_rewards.y=1" and rows[3]["card"] is None
+    assert module.pick(rows) == 2 and module.pick(rows[:2]) == 0 and module.pick(rows[1:2]) is None
+    # a card of a policy that stands still (no swing: clearance None) misses the clearances and the velocity
+    assert module.failed_thresholds({**card, "foot_clearance_m": None, "lowest_foot_clearance_m": 0.0,
+                                     "vx_mps": 0.0}) == ["foot_clearance_m", "lowest_foot_clearance_m", "vx_error_mps"]
+    assert module.main([str(tmp_path)]) == 0
+    assert json.loads((tmp_path / "position_ab.json").read_text())["picked"] == 2

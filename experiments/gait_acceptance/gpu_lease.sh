@@ -21,7 +21,8 @@
 # committed default run (experiments/results/go1_h100_default). With POSITION_AB="OVERRIDES|OVERRIDES|..." step 1 is
 # skipped and, after the rollout-graph check, position stages alone, one per variant (ROOT/pos_N, N in the order
 # given; ROOT/position_variants.txt), each ending with its position policy's quality card (summary.json["quality"]):
-# the gait shaping's A/B at a third of a whole run's cost; the rest of step 2 follows them. E.g.
+# the gait shaping's A/B at a third of a whole run's cost. The best variant that meets the card's thresholds
+# (pick_variant.py) then goes on to its collection and torque stage; the rest of step 2 follows. E.g.
 #   POSITION_AB="env.position_rewards.feet_air_time_variance=-10|+env.position_rewards.feet_half_contact=0.25"
 # Everything appends to ROOT/lease.log; poll it from later calls (`tail ROOT/lease.log`) and copy ROOT back each
 # time, since a machine can be taken back at any moment (then carry ROOT to the next machine and start this again).
@@ -95,6 +96,19 @@ if [ -n "${POSITION_AB:-}" ]; then
       train.rollout=$mode "${tiny[@]}" "$(resume "$root/pos_$n")" hydra.run.dir="$root/pos_$n" \
       || { echo "lease: position variant $n stopped"; exit 1; }
   done
+  # the variant that meets the card's thresholds with the highest lowest foot goes on to its collection and torque
+  # stage in the same folder (ROOT/position_ab.json: every variant's card and verdict); PICK=N forces one (dry runs)
+  best=${PICK:-$(python "$(dirname "$0")/pick_variant.py" "$root")}
+  if [ -n "$best" ]; then
+    read -r -a overrides <<<"${variants[$best]}"
+    echo "lease: variant $best (${variants[$best]}): collection and torque stage"
+    python -c "import json, sys; sys.exit('torque' not in json.load(open(sys.argv[1]))['stages'])" \
+      "$root/pos_$best/summary.json" 2>/dev/null \
+      || run python -m decap_diff.train robot=go1 "${overrides[@]}" train.rollout=$mode "${tiny[@]}" resume=true \
+        hydra.run.dir="$root/pos_$best" || { echo "lease: variant $best's torque stage stopped"; exit 1; }
+  else
+    echo "lease: no position variant meets the thresholds"
+  fi
   later_checks
   echo "lease: done (position A/B) $(date -u +%FT%TZ)"
   exit 0
