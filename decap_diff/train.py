@@ -537,6 +537,7 @@ def _run_stages(cfg: Config, run_dir: Path, spec, dist, scale: Scale) -> dict:
     position_alg = None
     if "position" in stages:
         done = run_dir / "position" / "result.json"
+        env = None
         if cfg.resume and done.exists() and "position" in summary["stages"]:
             print("[position] already finished; skipping", flush=True)
         else:
@@ -549,12 +550,11 @@ def _run_stages(cfg: Config, run_dir: Path, spec, dist, scale: Scale) -> dict:
                                              "wall_s": time.time() - t0 + out["record"]["resumed_wall_s"]}
             if dist.is_main:
                 _write_json(summary_path, summary)
-                if cfg.stage == "position" and cfg.train.quality:  # a position-only run: its policy's card
-                    bundle = export(cfg, run_dir, position_alg, None, env)
-                    cards = quality_cards(bundle, scale.device, cfg.train.seed)
-                    summary["quality"] = {name: card for name, card in cards.items() if name != "torque"}
-                    _write_json(summary_path, summary)
-            del env
+        # a position-only run ends with its policy's card (also when resumed after the training ended without it)
+        if dist.is_main and cfg.stage == "position" and cfg.train.quality and "quality" not in summary:
+            summary["quality"] = _position_card(cfg, scale, run_dir, position_alg, env)
+            _write_json(summary_path, summary)
+        del env
     if "collect" in stages:
         if cfg.resume and (run_dir / "imitation.npz").exists() and "collect" in summary["stages"]:
             print("[collect] imitation.npz exists; skipping", flush=True)
@@ -722,6 +722,20 @@ def _position_alg_for_export(cfg: Config, scale: Scale, run_dir: Path, env):
         return None
     pos_env = LeggedEnv(_env_cfg(cfg, "position"), replace(env.sim_cfg, world_count=2), seed=cfg.train.seed)
     return _load_position_alg(cfg, path, pos_env)
+
+
+def _position_card(cfg: Config, scale: Scale, run_dir: Path, position_alg, env) -> dict:
+    """``{"position": card}`` of a position-only run: its network alone as ``position/policy.pt`` and that bundle's
+    quality card; ``position_alg`` and ``env`` (the stage's) rebuilt from its checkpoint when None."""
+    from dataclasses import replace
+
+    from decap_diff.sim.env import LeggedEnv
+
+    if position_alg is None:
+        env = LeggedEnv(_env_cfg(cfg, "position"), replace(_sim_cfg(cfg, scale), world_count=2), seed=cfg.train.seed)
+        position_alg = _load_position_alg(cfg, _position_checkpoint(cfg, run_dir), env)
+    cards = quality_cards(export(cfg, run_dir, position_alg, None, env), scale.device, cfg.train.seed)
+    return {name: card for name, card in cards.items() if name != "torque"}
 
 
 def _print_summary(summary: dict) -> None:

@@ -212,19 +212,25 @@ def test_learned_prior_gains_train_resume_and_export(run_dir, tmp_path, go1_spec
 
 def test_a_position_only_run_ends_with_its_policys_quality_card(tmp_path):
     """stage=position writes the position network alone as position/policy.pt (no prior) and its quality card, the
-    figures a position-stage A/B compares, without a torque stage."""
+    figures a position-stage A/B compares, without a torque stage; resumed without its card (a kill while the card
+    was made), it makes the card from the checkpoint."""
     from decap_diff.policies.bundle import load_bundle
 
     folder = tmp_path / "run"
-    result = _train(folder, "stage=position", "train.iterations=2", "train.exports=[]")
-    assert result.returncode == 0, _log(result)
-    bundle = load_bundle(folder / "position" / "policy.pt", robot="go1")
-    assert set(bundle.networks) == {"position"} and bundle.prior is None
-    summary = json.loads((folder / "summary.json").read_text())
-    assert set(summary["quality"]) == {"position"}, summary["quality"]
-    card = summary["quality"]["position"]
-    assert card["worlds"] == 2 and "lowest_foot_clearance_m" in card
-    assert "quality position: base" in result.stdout and not (folder / "policy.pt").exists()
+    summary_path = folder / "summary.json"
+    for resume in (False, True):
+        result = _train(folder, "stage=position", "train.iterations=2", "train.exports=[]", f"resume={resume}")
+        assert result.returncode == 0, _log(result)
+        assert ("[position] already finished; skipping" in result.stdout) == resume
+        bundle = load_bundle(folder / "position" / "policy.pt", robot="go1")
+        assert set(bundle.networks) == {"position"} and bundle.prior is None
+        summary = json.loads(summary_path.read_text())
+        assert set(summary["quality"]) == {"position"}, summary["quality"]
+        card = summary["quality"]["position"]
+        assert card["worlds"] == 2 and "lowest_foot_clearance_m" in card
+        assert "quality position: base" in result.stdout and not (folder / "policy.pt").exists()
+        (folder / "position" / "policy.pt").unlink()
+        summary_path.write_text(json.dumps({k: v for k, v in summary.items() if k != "quality"}))
 
 
 # --- resume -----------------------------------------------------------------------------------------------------------
