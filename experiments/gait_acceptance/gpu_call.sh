@@ -14,7 +14,7 @@
 # Carry one part per call: p0 alone first, then p1, then p2 with .whl/warpcache.tar (and FROM's files); later calls
 # carry nothing and only wait and copy. See gpu_lease.sh for what the lease runs.
 #
-#   [FROM=experiments/results/go1_h200_shaped/main] [CHECKS_ONLY=1] [AB="OVERRIDES"] \
+#   [FROM=experiments/results/go1_h200_shaped/main] [CHECKS_ONLY=1] [AB="OVERRIDES"] [POSITION_AB="V0|V1|..."] \
 #     bash experiments/gait_acceptance/gpu_call.sh SHA
 set -u
 commit=${1:?the commit the tree is at (DECAP_DIFF_COMMIT)}
