@@ -212,7 +212,8 @@ def _assert_same_runs(got: dict, expected: dict, atol: float = 0.0) -> None:
     for index, (a, b) in enumerate(zip(got["stats"], expected["stats"], strict=True)):
         assert a.keys() == b.keys()
         for key in b:
-            check(torch.as_tensor(a[key]), torch.as_tensor(b[key]), f"iteration {index}: {key}")
+            check(torch.as_tensor(a[key], dtype=torch.float64), torch.as_tensor(b[key], dtype=torch.float64),
+                  f"iteration {index}: {key}")
     for index, (p, q) in enumerate(zip(got["params"], expected["params"], strict=True)):
         check(p, q, f"parameter {index}")
     assert (got["global_step"], got["last_step"]) == (expected["global_step"], expected["last_step"])
