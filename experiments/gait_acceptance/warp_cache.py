@@ -34,6 +34,25 @@ if os.environ.get("DECAP_WARP_CUBIN"):  # load the sm_90 CUBINs of the prebuilt 
 DEFAULT_TESTS = ["tests/test_rollout.py", "tests/test_diff.py", "tests/test_train.py", "tests/test_learnable.py"]
 
 
+def record_block_dims(wp, block_dims: dict[str, set[int]]) -> None:
+    """Record, per Warp module, the block sizes that ``wp.launch``/``wp.launch_tiled`` calls ask for.
+
+    A CPU launch runs with a block of 1 whatever it asks, so the workload here only shows what a GPU would load: e.g.
+    Newton's forward kinematics launches with ``block_dim=8`` (Go1), which on a GPU is a build of
+    ``newton._src.sim.articulation`` with its own hash (2026-12-24: compiled there for 20 s despite the cache).
+    """
+    for name in ("launch", "launch_tiled"):
+        launch = getattr(wp, name)
+
+        def recording(*args, _launch=launch, **kwargs):
+            kernel, block_dim = kwargs.get("kernel", args[0] if args else None), kwargs.get("block_dim")
+            if block_dim is not None and getattr(kernel, "module", None) is not None:
+                block_dims.setdefault(kernel.module.name, set()).add(int(block_dim))
+            return _launch(*args, **kwargs)
+
+        setattr(wp, name, recording)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path(".whl/warpcache.tar"))
@@ -46,6 +65,7 @@ def main() -> None:
     import warp as wp
 
     wp.init()  # before kernel_cache_dir is set below, which init would otherwise nest under a version folder
+    block_dims: dict[str, set[int]] = {}  # module name -> block sizes its kernels were launched with
     if args.update:
         import importlib
 
@@ -56,6 +76,7 @@ def main() -> None:
         import pytest
 
         # in this process (no xdist workers: the modules to compile are the ones this process loads)
+        record_block_dims(wp, block_dims)
         rc = pytest.main(["-q", "-x", "-p", "no:cacheprovider", "-o", "addopts=", *args.pytest_args])
         if rc not in (0, 5):
             raise SystemExit(f"warp_cache: the workload failed (pytest rc {rc}); no cache written")
@@ -73,11 +94,18 @@ def main() -> None:
         wp.config.kernel_cache_dir = str(root / wp.config.version)
         failed = []
         for n, module in enumerate(loaded):
-            try:
-                wp.compile_aot_module(module, arch=args.arch, use_ptx=False)
-            except Exception as error:  # a module that cannot compile for the GPU here compiles there instead
-                failed.append(f"{module.name}: {error}")
-            print(f"warp_cache: {n + 1}/{len(loaded)} {module.name}", flush=True)
+            default = module.options["block_dim"]
+            for block_dim in [default, *sorted(block_dims.get(module.name, set()) - {default})]:
+                # a launch with its own block_dim loads another build of the module (another hash) on the GPU
+                module.options["block_dim"] = block_dim
+                try:
+                    wp.compile_aot_module(module, arch=args.arch, use_ptx=False)
+                except Exception as error:  # a module that cannot compile for the GPU here compiles there instead
+                    failed.append(f"{module.name} (block_dim {block_dim}): {error}")
+                finally:
+                    module.options["block_dim"] = default
+            variants = f" (block_dim {sorted(block_dims[module.name])})" if module.name in block_dims else ""
+            print(f"warp_cache: {n + 1}/{len(loaded)} {module.name}{variants}", flush=True)
         for path in root.rglob("*"):
             if path.suffix in (".cu", ".cpp", ".o"):
                 path.unlink()
