@@ -169,3 +169,27 @@ def test_pick_variant_takes_the_passing_variant_whose_lowest_foot_lifts_highest(
                                      "vx_mps": 0.0}) == ["foot_clearance_m", "lowest_foot_clearance_m", "vx_error_mps"]
     assert module.main([str(tmp_path)]) == 0
     assert json.loads((tmp_path / "position_ab.json").read_text())["picked"] == 2
+
+
+def test_warp_cache_records_the_block_sizes_launches_ask_for():
+    # warp_cache.py compiles each module once per block size its launches ask for: a launch with block_dim=8 loads
+    # another build (another hash) on a GPU. Recorded per module; launches without one, or of no kernel, add nothing.
+    import importlib.util
+    from types import SimpleNamespace
+
+    spec = importlib.util.spec_from_file_location("warp_cache", EXPERIMENTS / "gait_acceptance" / "warp_cache.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    calls = []
+    wp = SimpleNamespace(launch=lambda *a, **k: calls.append(("launch", a, k)) or "ran",
+                         launch_tiled=lambda *a, **k: calls.append(("tiled", a, k)))
+    fk, tiled = (SimpleNamespace(module=SimpleNamespace(name=name)) for name in ("articulation", "cholesky"))
+    block_dims = {}
+    module.record_block_dims(wp, block_dims)
+    assert wp.launch(fk, dim=4, block_dim=8) == "ran"  # the launch itself still runs, with its arguments
+    wp.launch(kernel=fk, dim=4, block_dim=16)
+    wp.launch(fk, dim=4)
+    wp.launch_tiled(tiled, dim=4, block_dim=32)
+    wp.launch("not a kernel", block_dim=64)
+    assert block_dims == {"articulation": {8, 16}, "cholesky": {32}}
+    assert [c[0] for c in calls] == ["launch"] * 3 + ["tiled", "launch"] and calls[0][2] == {"dim": 4, "block_dim": 8}
