@@ -191,5 +191,7 @@ def test_warp_cache_records_the_block_sizes_launches_ask_for():
     wp.launch(fk, dim=4)
     wp.launch_tiled(tiled, dim=4, block_dim=32)
     wp.launch("not a kernel", block_dim=64)
-    assert block_dims == {"articulation": {8, 16}, "cholesky": {32}}
-    assert [c[0] for c in calls] == ["launch"] * 3 + ["tiled", "launch"] and calls[0][2] == {"dim": 4, "block_dim": 8}
+    wp.launch(tiled, dim=4, block_dim=1)  # a CPU's pick of a device-dependent size: the GPU's (Newton: 128)
+    assert block_dims == {"articulation": {8, 16}, "cholesky": {32, 128}}
+    assert [c[0] for c in calls] == ["launch"] * 3 + ["tiled"] + ["launch"] * 2
+    assert calls[0][2] == {"dim": 4, "block_dim": 8}

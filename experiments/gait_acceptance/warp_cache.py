@@ -34,6 +34,12 @@ if os.environ.get("DECAP_WARP_CUBIN"):  # load the sm_90 CUBINs of the prebuilt 
 DEFAULT_TESTS = ["tests/test_rollout.py", "tests/test_diff.py", "tests/test_train.py", "tests/test_learnable.py"]
 
 
+CPU_CHOICE_ON_GPU = {1: 128}
+"""Block sizes that a launch picks by device, as this CPU workload sees them -> what a GPU launch picks: Newton's
+narrow phase launches with ``1 if device.is_cpu else 128`` (2026-12-24: its GJK and primitive builds at 128 have the
+hashes ``97800d8`` and ``f9a8d5f`` that a GPU lease compiled for 37 s despite the cache)."""
+
+
 def record_block_dims(wp, block_dims: dict[str, set[int]]) -> None:
     """Record, per Warp module, the block sizes that ``wp.launch``/``wp.launch_tiled`` calls ask for.
 
@@ -47,7 +53,8 @@ def record_block_dims(wp, block_dims: dict[str, set[int]]) -> None:
         def recording(*args, _launch=launch, **kwargs):
             kernel, block_dim = kwargs.get("kernel", args[0] if args else None), kwargs.get("block_dim")
             if block_dim is not None and getattr(kernel, "module", None) is not None:
-                block_dims.setdefault(kernel.module.name, set()).add(int(block_dim))
+                size = CPU_CHOICE_ON_GPU.get(int(block_dim), int(block_dim))
+                block_dims.setdefault(kernel.module.name, set()).add(size)
             return _launch(*args, **kwargs)
 
         setattr(wp, name, recording)
