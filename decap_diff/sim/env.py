@@ -292,12 +292,11 @@ class LeggedEnv:
         self._wp_overflow_counts = wp.zeros(len(self._overflow_bits), dtype=wp.int32, device=wdev)
         F = len(spec.feet)
         self._wp_foot_body = wp.array(np.asarray(layout.foot_bodies, dtype=np.int32), dtype=wp.int32, device=wdev)
-        self._wp_air_time = wp.zeros((W, F), dtype=float, device=wdev)
-        self._wp_contact_time = wp.zeros((W, F), dtype=float, device=wdev)
+        # per foot [s]: air time, contact time, last swing, last stance; one buffer, so that a reset is one fill
+        self._wp_gait_times = wp.zeros((4, W, F), dtype=float, device=wdev)
+        self._wp_gait_views = tuple(self._wp_gait_times[i] for i in range(4))  # (W, F) views for the kernel
         self._wp_last_contact = wp.ones((W, F), dtype=float, device=wdev)
         self._wp_touchdown_air = wp.zeros((W, F), dtype=float, device=wdev)
-        self._wp_last_air = wp.zeros((W, F), dtype=float, device=wdev)
-        self._wp_last_stance = wp.zeros((W, F), dtype=float, device=wdev)
 
         view = wp.to_torch
         self.tau_ff, self.q_target = view(self._wp_tau_ff), view(self._wp_q_target)
@@ -311,12 +310,12 @@ class LeggedEnv:
         self.body_contact = view(self._wp_contact)
         self.reset_mask = view(self._wp_reset_mask)
         self.overflow_counts = view(self._wp_overflow_counts)  # world-steps at a solver limit, per category
-        self.foot_air_time = view(self._wp_air_time)  # [s] since the foot left the ground, (W, F)
+        self.foot_gait_times = view(self._wp_gait_times)  # (4, W, F), the four below
+        # [s] since the foot left the ground / touched down; of its last complete swing / stance, (W, F) each
+        self.foot_air_time, self.foot_contact_time, self.foot_last_air_time, self.foot_last_stance_time = (
+            self.foot_gait_times.unbind(0))
         self.last_foot_contact = view(self._wp_last_contact)  # 1 where the foot touched at the last step
         self.foot_touchdown_air_time = view(self._wp_touchdown_air)  # [s] of swings ending at this step, else 0
-        self.foot_contact_time = view(self._wp_contact_time)  # [s] since the foot touched down, (W, F)
-        self.foot_last_air_time = view(self._wp_last_air)  # [s] of each foot's last complete swing
-        self.foot_last_stance_time = view(self._wp_last_stance)  # [s] of each foot's last complete stance
         # MuJoCo-Warp's acceleration warm start: per-world solver state that outlives a reset of joint_q/joint_qd
         self.solver_warmstart = view(self.solver.mjw_data.qacc_warmstart)
         self.joint_q = view(self.state_0.joint_q).view(W, layout.coord_count)
@@ -585,10 +584,11 @@ class LeggedEnv:
             outputs=[self._wp_contact],
             device=self.model.device,
         )
-        wp.launch(foot_air_time_kernel, dim=self._wp_air_time.shape,
+        air, contact, last_air, last_stance = self._wp_gait_views
+        wp.launch(foot_air_time_kernel, dim=air.shape,
                   inputs=[self._wp_contact, self._wp_foot_body, self.sim_cfg.control_dt],
-                  outputs=[self._wp_air_time, self._wp_contact_time, self._wp_last_contact, self._wp_touchdown_air,
-                           self._wp_last_air, self._wp_last_stance], device=self.model.device)
+                  outputs=[air, contact, self._wp_last_contact, self._wp_touchdown_air, last_air, last_stance],
+                  device=self.model.device)
         wp.launch(overflow_count_kernel, dim=(W, len(self.overflow_names)),
                   inputs=[self._wp_overflow, self._wp_overflow_bits], outputs=[self._wp_overflow_counts],
                   device=self.model.device)
@@ -630,9 +630,8 @@ class LeggedEnv:
 
     def _warmup_state(self) -> list:
         s = self.state_0
-        return [s.joint_q, s.joint_qd, s.body_q, s.body_qd, self.solver.mjw_data.qacc_warmstart, self._wp_air_time,
-                self._wp_contact_time, self._wp_last_contact, self._wp_last_air, self._wp_last_stance,
-                self._wp_overflow_counts]
+        return [s.joint_q, s.joint_qd, s.body_q, s.body_qd, self.solver.mjw_data.qacc_warmstart, self._wp_gait_times,
+                self._wp_last_contact, self._wp_overflow_counts]
 
     def reference_at(self, table: torch.Tensor, lag: int = 0) -> torch.Tensor:
         """Each world's entry of a (N, T, ...) reference table at its episode step minus ``lag`` (clamped).
@@ -768,8 +767,7 @@ class LeggedEnv:
         # it stays NaN and would poison the reset world on every later step, so it is cleared with the world. (One
         # masked fill; Newton's SolverMuJoCo.reset clears more buffers but cost 0.3 of the env's H200 step rate.)
         self.solver_warmstart.masked_fill_(m, 0.0)
-        for times in (self.foot_air_time, self.foot_contact_time, self.foot_last_air_time, self.foot_last_stance_time):
-            times.masked_fill_(m, 0.0)
+        self.foot_gait_times.masked_fill_(m[None], 0.0)
         self.last_foot_contact.masked_fill_(m, 1.0)
         self._randomize_reset(m)
 
