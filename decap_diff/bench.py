@@ -303,14 +303,15 @@ def learnable_comparison(env, updates: int, wide_worlds: int = 0, report=None) -
                      "gpu_activity": activity}
         if mode != "eager":
             out[mode]["max_rel_grad_diff"] = rel_diff(grads[mode], grads["eager"])
+        if mode == "graph":
+            out["max_rel_grad_diff"] = out["graph"]["max_rel_grad_diff"]
+            out["bit_identical"] = bool(np.array_equal(grads["graph"], grads["eager"]))
         done(out)
-    out["max_rel_grad_diff"] = out["graph"]["max_rel_grad_diff"]
-    out["bit_identical"] = bool(np.array_equal(grads["graph"], grads["eager"]))
     if wide_worlds > 0:
         times, dl_dw, updater, activity = timed_updates(LearnableUpdateCfg(worlds=min(wide_worlds, env.num_envs)), 3)
         out["wide"] = {"worlds": updater.cfg.worlds, "first_update_s": times[0], "update_s": sum(times[1:]) / 2,
                        "dL_dw": dl_dw, "gpu_activity": activity}
-    done(out)
+        done(out)
     return out
 
 

@@ -455,7 +455,6 @@ def test_bench_learnable_writes_each_path_as_it_is_measured(tmp_path, capsys):
                        "--json", str(path)]) == 0
     progress = [line for line in capsys.readouterr().err.splitlines() if line.startswith("bench learnable:")]
     assert progress == ["bench learnable: eager measured", "bench learnable: eager, tile measured",
-                        "bench learnable: eager, tile, graph measured",
                         "bench learnable: eager, tile, graph, max_rel_grad_diff, bit_identical measured"]
     result = json.loads(path.read_text())
     assert "complete" not in result  # the final write replaces the partial ones

@@ -65,7 +65,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path(".whl/warpcache.tar"))
     parser.add_argument("--arch", type=int, default=90)
     parser.add_argument("--update", nargs="+", metavar="MODULE", help="recompile these Python modules' Warp modules "
-                        "into the existing OUT instead of running the workload")
+                        "into the existing OUT instead of running the workload (at their default block size only: "
+                        "without a workload no launch tells the others)")
     parser.add_argument("pytest_args", nargs="*", default=DEFAULT_TESTS)
     args = parser.parse_args()
 
